@@ -1,5 +1,5 @@
 # Two commands a user needs: `make demo` (sim demo end to end) and `make test`.
-PY ?= python3.11
+PY ?= $(shell command -v python3.11 || command -v python3)
 VENV ?= .venv
 BIN := $(VENV)/bin
 OUT ?= runs/demo
