@@ -1,0 +1,376 @@
+"""The simulated Franka Panda: a :class:`robot.protocols.Robot` on a :class:`SimWorld`.
+
+End effector = ``panda_grasptarget`` (link 11), 0.105 m past the hand flange, between the
+finger pads. Its frame (see also :mod:`robot.skills`):
+
+* ``+z`` = approach axis, pointing from the hand out through the fingertips;
+* ``±y`` = finger-closing axis (the prismatic finger joints move along it);
+* ``+x`` = normal of the finger plane.
+
+The gripper is symmetric, so ``pose`` and ``pose · Rz(π)`` grasp the same way; motions pick
+whichever of the two the wrist (q7 limit ±2.967) reaches with less rotation.
+
+Motion (notes/sim_pybullet.md §3): Cartesian lines are lerp/slerp with an IK solve every
+``ik_every`` steps and POSITION_CONTROL (gain 0.3); joint-space moves interpolate to an IK goal
+found from several seeds. IK = plain ``calculateInverseKinematics`` re-solved on a kinematic
+*shadow* Panda in its own DIRECT client until the forward-kinematics error is below 1e-5 m
+(median 0.02 mm, where null-space IK keeps a 2 mm bias).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from typing import Callable, Sequence
+
+import numpy as np
+import pybullet
+from pybullet_utils.bullet_client import BulletClient
+
+from kite_data.geometry import quat_angle, quat_multiply, slerp
+from kite_data.records import Pose, RobotState
+from robot.protocols import TickCallback
+from robot.sim.world import SimWorld
+
+log = logging.getLogger(__name__)
+
+PANDA_URDF = "franka_panda/panda.urdf"
+ARM_JOINTS = (0, 1, 2, 3, 4, 5, 6)
+FINGER_JOINTS = (9, 10)
+#: Franka "ready" pose: EE 0.485 m above the base, pointing down, fingers closing along world y.
+HOME_Q = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
+MAX_OPENING = 0.08
+_RZ_PI = np.array([0.0, 0.0, 1.0, 0.0])  # xyzw quaternion of a half turn about z
+_IK_SEEDS = (HOME_Q,
+             np.array([0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.785]),
+             np.array([0.0, 0.2, 0.0, -1.8, 0.0, 1.8, -0.785]),
+             np.array([0.0, -0.5, 0.0, -2.0, -1.57, 1.57, 0.0]),
+             np.array([0.0, -0.5, 0.0, -2.0, 1.57, 1.57, 0.0]))
+
+
+def flip_about_approach(q_xyzw: np.ndarray) -> np.ndarray:
+    """``q · Rz(π)``: the same grasp with the fingers swapped (parallel-gripper symmetry)."""
+    return quat_multiply(np.asarray(q_xyzw, dtype=np.float64), _RZ_PI)
+
+
+def _smoothstep(s: float) -> float:
+    """Quintic (min-jerk) time scaling: zero velocity and acceleration at both ends."""
+    s = min(max(s, 0.0), 1.0)
+    return s * s * s * (10.0 + s * (-15.0 + 6.0 * s))
+
+
+class SimPanda:
+    """Franka Panda in a :class:`SimWorld`; satisfies :class:`robot.protocols.Robot`."""
+
+    name = "panda_sim"
+    EE_LINK = 11
+    POS_TOL = 0.005            # move_to "reached": metres
+    ANG_TOL = math.radians(3)  # and radians
+
+    def __init__(self, world: SimWorld, base_position: Sequence[float] = (0.0, 0.0, 0.625), *,
+                 base_quat_xyzw: Sequence[float] = (0.0, 0.0, 0.0, 1.0), finger_force: float = 40.0,
+                 finger_friction: float = 1.0, position_gain: float = 0.3, ik_every: int = 4,
+                 max_joint_speed: float = 1.0, max_ang_speed: float = 1.0) -> None:
+        self.world = world
+        self.p = world.p
+        self.finger_force = float(finger_force)
+        self.position_gain = float(position_gain)
+        self.ik_every = int(ik_every)
+        self.max_joint_speed = float(max_joint_speed)
+        self.max_ang_speed = float(max_ang_speed)
+        flags = pybullet.URDF_USE_SELF_COLLISION | pybullet.URDF_USE_SELF_COLLISION_EXCLUDE_ALL_PARENTS
+        self.base_position = tuple(float(x) for x in base_position)
+        self.base_quat = tuple(float(x) for x in base_quat_xyzw)
+        self.body = self.p.loadURDF(PANDA_URDF, self.base_position, self.base_quat,
+                                    useFixedBase=True, flags=flags)
+        infos = [self.p.getJointInfo(self.body, j) for j in ARM_JOINTS]
+        self.lower = np.array([i[8] for i in infos])
+        self.upper = np.array([i[9] for i in infos])
+        self.max_force = np.array([i[10] for i in infos])
+        self.joint_names = tuple(self.p.getJointInfo(self.body, j)[1].decode()
+                                 for j in ARM_JOINTS + FINGER_JOINTS)
+        for j in FINGER_JOINTS:
+            # Stock URDF values, made explicit: a grasp holds while 2·mu·F > m·g.
+            self.p.changeDynamics(self.body, j, lateralFriction=finger_friction,
+                                  spinningFriction=0.1, frictionAnchor=True)
+        # Kinematic twin for IK refinement: its own client so probing never disturbs physics.
+        self._shadow = BulletClient(connection_mode=pybullet.DIRECT)
+        if self._shadow._client < 0:
+            raise RuntimeError("could not connect the IK shadow client")
+        import pybullet_data
+        self._shadow.setAdditionalSearchPath(pybullet_data.getDataPath())
+        self._shadow_body = self._shadow.loadURDF(PANDA_URDF, self.base_position, self.base_quat,
+                                                  useFixedBase=True)
+        world.add_close_callback(self.close)
+        self._closed_flag = False
+        self._gripper_closed = False
+        self._tick_cb: TickCallback | None = None
+        world.add_tick_callback(self._on_tick)
+        self.reset_joints(HOME_Q, gripper_width=MAX_OPENING)
+
+    def close(self) -> None:
+        if not self._closed_flag:
+            self._closed_flag = True
+            self._shadow.disconnect()
+
+    # -- state -------------------------------------------------------------------------------
+    def now_ns(self) -> int:
+        return self.world.now_ns()
+
+    def q(self) -> np.ndarray:
+        """(7,) arm joint positions, rad."""
+        return np.array([s[0] for s in self.p.getJointStates(self.body, ARM_JOINTS)])
+
+    def ee_pose(self) -> Pose:
+        return self.world.link_pose(self.body, self.EE_LINK)
+
+    def gripper_width(self) -> float:
+        return float(sum(s[0] for s in self.p.getJointStates(self.body, FINGER_JOINTS)))
+
+    def state(self) -> RobotState:
+        js = self.p.getJointStates(self.body, ARM_JOINTS + FINGER_JOINTS)
+        q = np.array([s[0] for s in js])
+        return RobotState(stamp_ns=self.now_ns(), joint_positions=q, ee_pose=self.ee_pose(),
+                          gripper_width=float(q[7] + q[8]), gripper_closed=self._gripper_closed,
+                          joint_names=self.joint_names)
+
+    def set_tick_callback(self, callback: TickCallback | None) -> None:
+        """``callback(state)`` fires at the world's control rate whenever the world steps."""
+        self._tick_cb = callback
+
+    def _on_tick(self) -> None:
+        if self._tick_cb is not None:
+            self._tick_cb(self.state())
+
+    def grasped_bodies(self) -> set[int]:
+        """Bodies touching both fingers."""
+        touch = []
+        for j in FINGER_JOINTS:
+            pts = self.p.getContactPoints(bodyA=self.body, linkIndexA=j)
+            touch.append({c[2] for c in pts if c[2] != self.body})
+        return touch[0] & touch[1]
+
+    # -- kinematics --------------------------------------------------------------------------
+    def _shadow_fk(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        for j, v in zip(ARM_JOINTS, q):
+            self._shadow.resetJointState(self._shadow_body, j, float(v))
+        st = self._shadow.getLinkState(self._shadow_body, self.EE_LINK, computeForwardKinematics=1)
+        return np.array(st[4]), np.array(st[5])
+
+    def fk(self, q: np.ndarray) -> Pose:
+        """EE pose for arm joints ``q`` (7,), computed on the shadow (physics untouched)."""
+        pos, orn = self._shadow_fk(np.asarray(q, dtype=np.float64))
+        return Pose(pos, orn)
+
+    def _pose_error(self, q: np.ndarray, pos: np.ndarray, orn: np.ndarray) -> tuple[float, float]:
+        p, o = self._shadow_fk(q)
+        return float(np.linalg.norm(p - pos)), quat_angle(o, orn)
+
+    def _refine(self, pos: np.ndarray, orn: np.ndarray, q0: np.ndarray, iters: int = 10,
+                null_space: bool = False) -> np.ndarray:
+        """Plain IK re-solved from its own answer: each call starts at the previous solution."""
+        q = np.asarray(q0, dtype=np.float64).copy()
+        for k in range(iters):
+            self._shadow_fk(q)  # sets the shadow's joints: pybullet IK seeds from current state
+            kw = {}
+            if null_space and k == 0:
+                kw = dict(lowerLimits=self.lower.tolist(), upperLimits=self.upper.tolist(),
+                          jointRanges=(self.upper - self.lower).tolist(), restPoses=q.tolist())
+            sol = self._shadow.calculateInverseKinematics(
+                self._shadow_body, self.EE_LINK, pos.tolist(), orn.tolist(),
+                maxNumIterations=100, residualThreshold=1e-6, **kw)
+            q = np.array(sol[:7])
+            dp, da = self._pose_error(q, pos, orn)
+            if dp < 1e-5 and da < 1e-4:
+                break
+        return q
+
+    def _wrap_into_limits(self, q: np.ndarray) -> np.ndarray | None:
+        """Shift revolute joints by ±2π into their limits; None if impossible."""
+        q = q.copy()
+        for i in range(7):
+            for shift in (0.0, -2 * np.pi, 2 * np.pi):
+                if self.lower[i] - 1e-4 <= q[i] + shift <= self.upper[i] + 1e-4:
+                    q[i] += shift
+                    break
+            else:
+                return None
+        return np.clip(q, self.lower, self.upper)
+
+    def solve_ik(self, pose: Pose, q_seed: np.ndarray | None = None, *, tol: float = 0.005,
+                 null_space: bool = False) -> np.ndarray | None:
+        """(7,) arm joints reaching ``pose`` exactly as given (no symmetry flip), or None if
+        the best solution is off by more than ``tol`` m / 3° or violates joint limits."""
+        seed = self.q() if q_seed is None else np.asarray(q_seed, dtype=np.float64)
+        q = self._refine(pose.position, pose.quat_xyzw, seed, null_space=null_space)
+        q = self._wrap_into_limits(q)
+        if q is None:
+            return None
+        dp, da = self._pose_error(q, pose.position, pose.quat_xyzw)
+        if dp > tol or da > self.ANG_TOL:
+            return None
+        return q
+
+    def solve_ik_robust(self, pose: Pose, q_seed: np.ndarray | None = None, *,
+                        allow_flip: bool = True) -> np.ndarray | None:
+        """IK from several seeds (current q, home, preset postures; plain then null-space) and
+        both symmetric orientations; returns the valid solution closest to the seed."""
+        seed = self.q() if q_seed is None else np.asarray(q_seed, dtype=np.float64)
+        poses = [pose]
+        if allow_flip:
+            poses.append(Pose(pose.position, flip_about_approach(pose.quat_xyzw)))
+        best, best_cost = None, np.inf
+        for cand in poses:
+            for s in (seed,) + _IK_SEEDS:
+                for ns in (False, True):
+                    q = self.solve_ik(cand, s, null_space=ns)
+                    if q is None:
+                        continue
+                    cost = float(np.sum(np.abs(q - seed)))
+                    if cost < best_cost:
+                        best, best_cost = q, cost
+                    break
+            if best is not None and cand is poses[0] and best_cost < 0.5:
+                break  # a near solution without flipping: good enough
+        return best
+
+    # -- motion ------------------------------------------------------------------------------
+    def _command_arm(self, q: np.ndarray) -> None:
+        self.p.setJointMotorControlArray(self.body, ARM_JOINTS, pybullet.POSITION_CONTROL,
+                                         targetPositions=list(map(float, q)),
+                                         forces=self.max_force.tolist(),
+                                         positionGains=[self.position_gain] * 7)
+
+    def reset_joints(self, q: np.ndarray, gripper_width: float | None = None) -> None:
+        """Teleport the arm (and optionally the fingers) and hold there (scene setup only)."""
+        q = np.asarray(q, dtype=np.float64).reshape(7)
+        for j, v in zip(ARM_JOINTS, q):
+            self.p.resetJointState(self.body, j, float(v))
+        self._command_arm(q)
+        if gripper_width is not None:
+            half = float(np.clip(gripper_width, 0.0, MAX_OPENING)) / 2
+            for j in FINGER_JOINTS:
+                self.p.resetJointState(self.body, j, half)
+            self._command_fingers(half)
+            self._gripper_closed = False
+
+    def _reached(self, pos: np.ndarray, orn: np.ndarray, symmetric: bool = True) -> tuple[float, float]:
+        ee = self.ee_pose()
+        dp = float(np.linalg.norm(ee.position - pos))
+        da = quat_angle(ee.quat_xyzw, orn)
+        if symmetric:
+            da = min(da, quat_angle(ee.quat_xyzw, flip_about_approach(orn)))
+        return dp, da
+
+    def _settle(self, pos: np.ndarray, orn: np.ndarray, max_s: float = 0.6) -> None:
+        for _ in range(int(max_s / self.world.timestep / 4)):
+            dp, da = self._reached(pos, orn)
+            if dp < 5e-4 and da < math.radians(0.3):
+                return
+            self.world.step(4)
+
+    def move_to(self, pose: Pose, *, speed: float = 0.15, linear: bool = True) -> bool:
+        """Move the EE to ``pose`` (or its symmetric twin ``pose·Rz(π)``); blocking.
+
+        linear: straight Cartesian line at ``speed`` m/s (orientation slerped at most
+        ``max_ang_speed`` rad/s); else a joint-space move to an IK goal. Returns whether the
+        EE ended within 5 mm / 3° of the target.
+        """
+        start = self.ee_pose()
+        q0 = self.q()
+        orn = pose.quat_xyzw
+        flipped = flip_about_approach(orn)
+        if quat_angle(start.quat_xyzw, flipped) < quat_angle(start.quat_xyzw, orn):
+            orn = flipped
+        target = Pose(pose.position, orn)
+        if not linear:
+            q_goal = self.solve_ik_robust(target, q0)
+            if q_goal is None:
+                log.warning("move_to: no IK solution for %s", target)
+                return False
+            self.move_joints(q_goal)
+        else:
+            # The line's end must be solvable; otherwise try the other symmetric twin.
+            if self.solve_ik_robust(target, q0, allow_flip=False) is None:
+                other = Pose(pose.position, flip_about_approach(orn))
+                if self.solve_ik_robust(other, q0, allow_flip=False) is None:
+                    log.warning("move_to: target unreachable %s", pose)
+                    return False
+                target = other
+            self._linear(start, target, speed)
+        dp, da = self._reached(target.position, target.quat_xyzw)
+        ok = dp < self.POS_TOL and da < self.ANG_TOL
+        if not ok:
+            log.info("move_to missed target by %.1f mm / %.1f deg", dp * 1e3, math.degrees(da))
+        return ok
+
+    def _linear(self, start: Pose, target: Pose, speed: float) -> None:
+        dist = float(np.linalg.norm(target.position - start.position))
+        ang = quat_angle(start.quat_xyzw, target.quat_xyzw)
+        # `speed` is the mean speed; quintic timing peaks at 1.875x it.
+        duration = max(dist / max(speed, 1e-3), ang / self.max_ang_speed, 0.1)
+        n = int(math.ceil(duration / self.world.timestep))
+        q = self.q()
+        for k in range(1, n + 1):
+            if k % self.ik_every == 0 or k == n:
+                s = _smoothstep(k / n)
+                pos = start.position + s * (target.position - start.position)
+                orn = slerp(start.quat_xyzw, target.quat_xyzw, s)
+                sol = self.solve_ik(Pose(pos, orn), q, tol=0.02)
+                if sol is not None:
+                    q = sol
+                    self._command_arm(q)
+            self.world.step(1)
+        self._settle(target.position, target.quat_xyzw)
+
+    def move_joints(self, q: np.ndarray, *, duration: float | None = None) -> bool:
+        """Joint-space move with min-jerk timing; returns whether joints ended within 0.01 rad."""
+        goal = np.asarray(q, dtype=np.float64).reshape(7)
+        if np.any(goal < self.lower - 1e-3) or np.any(goal > self.upper + 1e-3):
+            raise ValueError(f"move_joints: target {np.round(goal, 3).tolist()} outside joint "
+                             f"limits {self.lower.tolist()}..{self.upper.tolist()}")
+        q0 = self.q()
+        if duration is None:
+            duration = max(float(np.max(np.abs(goal - q0))) / self.max_joint_speed, 0.2)
+        n = max(1, int(math.ceil(duration / self.world.timestep)))
+        for k in range(1, n + 1):
+            s = _smoothstep(k / n)
+            self._command_arm(q0 + s * (goal - q0))
+            self.world.step(1)
+        for _ in range(int(0.6 / self.world.timestep / 4)):
+            if float(np.max(np.abs(self.q() - goal))) < 1e-3:
+                break
+            self.world.step(4)
+        return float(np.max(np.abs(self.q() - goal))) < 0.01
+
+    def home(self) -> None:
+        """Open the gripper and go to :data:`HOME_Q` (top-down, above the table)."""
+        self.set_gripper(close=False)
+        self.move_joints(HOME_Q)
+
+    # -- gripper -----------------------------------------------------------------------------
+    def _command_fingers(self, half: float) -> None:
+        self.p.setJointMotorControlArray(self.body, FINGER_JOINTS, pybullet.POSITION_CONTROL,
+                                         targetPositions=[half, half],
+                                         forces=[self.finger_force] * 2)
+
+    def set_gripper(self, *, close: bool, width: float | None = None) -> float:
+        """Close with ``finger_force`` per finger, or open to ``width`` (default fully);
+        steps until the fingers stop (or 1.5 s) and returns the opening in metres."""
+        if close:
+            half = 0.0
+        else:
+            half = float(np.clip(MAX_OPENING if width is None else width, 0.0, MAX_OPENING)) / 2
+        self._gripper_closed = bool(close)
+        self._command_fingers(half)
+        still = 0
+        dt = self.world.timestep
+        for k in range(int(1.5 / dt)):
+            self.world.step(1)
+            js = self.p.getJointStates(self.body, FINGER_JOINTS)
+            moving = max(abs(s[1]) for s in js) > 2e-3
+            at_goal = all(abs(s[0] - half) < 5e-4 for s in js)
+            still = 0 if moving else still + 1
+            if k * dt > 0.1 and (at_goal or still >= 12):
+                break
+        return self.gripper_width()
