@@ -152,6 +152,19 @@ class LabelStore:
                         self.path, c.image_path, c.stored_sha256[:12], c.current_sha256[:12])
         return ids, changed
 
+    def orphans(self, refs: Sequence[ItemRef]) -> list[tuple[int, ItemRef]]:
+        """Stored items that no current file backs (episode or image moved, renamed, deleted)."""
+        live = {(r.kind, r.episode_file, r.step, r.image_path) for r in refs}
+        rows = self._con().execute(
+            f"SELECT item_id, kind, episode_file, episode_id, step, frame_time_ns, camera,"
+            f" image_path, image_sha256 FROM {ITEMS} ORDER BY item_id").fetchall()
+        out = []
+        for row in rows:
+            ref = ItemRef(*row[1:])
+            if (ref.kind, ref.episode_file, ref.step, ref.image_path) not in live:
+                out.append((int(row[0]), ref))
+        return out
+
     def statuses(self, item_ids: Iterable[int] | None = None) -> dict[int, str]:
         rows = self._con().execute(f"SELECT item_id, status FROM {ITEMS}").fetchall()
         wanted = None if item_ids is None else set(item_ids)
