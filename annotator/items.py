@@ -125,9 +125,10 @@ def scan_episode(rel: str, path: Path) -> list[ItemSpec]:
             status += " (failed)"
         for step, wps in sorted(steps.items()):
             obs = wps[0].observation_ns
-            # The observation frame: the last grounding frame logged at or before obs.
-            k = int(np.searchsorted(times, obs, side="right")) - 1
-            frame_ns = int(times[max(k, 0)])
+            # The observation frame, chosen as EpisodeReader.frame_at does (nearest log time).
+            i = int(np.searchsorted(times, obs, side="left"))
+            cands = [int(times[j]) for j in (i - 1, i) if 0 <= j < len(times)]
+            frame_ns = min(cands, key=lambda t: (abs(t - obs), t))
             projected = []
             for wp in sorted(wps, key=lambda w: w.index):
                 kp = project_keypoint(wp.pose.position, calib, None)
