@@ -26,7 +26,6 @@ from pathlib import Path
 from typing import BinaryIO, Iterable, Iterator
 
 from mcap.data_stream import ReadDataStream
-from mcap.exceptions import McapError
 from mcap.opcode import Opcode
 from mcap.reader import SeekingReader
 from mcap.records import Channel, Chunk, Message, MessageIndex, Metadata, Schema
@@ -205,8 +204,11 @@ class McapIndex:
                 raise McapIndexError(f"expected a Chunk record, found {_opname(opcode)}")
             return [r for r in breakup_chunk(Chunk.read(stream), validate_crc=True)
                     if isinstance(r, Message)]
-        except (McapError, ValueError, struct.error) as e:
-            raise McapIndexError(f"{self.path}: corrupt chunk at byte {offset}: {e}") from e
+        except McapIndexError:
+            raise
+        except Exception as e:  # CRC mismatch, zstd/lz4 errors, short reads: all corruption
+            raise McapIndexError(f"{self.path}: corrupt chunk at byte {offset} "
+                                 f"({type(e).__name__}: {e})") from e
 
     def messages(self, topics: Iterable[str], start_ns: int | None = None,
                  end_ns: int | None = None) -> Iterator[tuple[str, Message]]:
