@@ -185,6 +185,36 @@ class SimPanda:
                 break
         return q
 
+    def _dls(self, pos: np.ndarray, orn: np.ndarray, q0: np.ndarray, iters: int = 150,
+             damping: float = 0.05) -> np.ndarray:
+        """Damped least squares clamped to the joint limits, with a null-space pull toward
+        ``q0``: slower than pybullet's IK but it never leaves the limits (wrist, q6)."""
+        lo, hi = self.lower + 1e-3, self.upper - 1e-3
+        q = np.clip(np.asarray(q0, dtype=np.float64), lo, hi)
+        rest = q.copy()
+        zeros = [0.0] * 9
+        for _ in range(iters):
+            p, o = self._shadow_fk(q)
+            e_pos = pos - p
+            dq_rot = quat_multiply(orn, np.array([-o[0], -o[1], -o[2], o[3]]))
+            if dq_rot[3] < 0:
+                dq_rot = -dq_rot
+            e_rot = 2.0 * dq_rot[:3]  # small-angle rotation vector
+            if np.linalg.norm(e_pos) < 1e-6 and np.linalg.norm(e_rot) < 1e-5:
+                break
+            lin, ang = self._shadow.calculateJacobian(self._shadow_body, self.EE_LINK, [0, 0, 0],
+                                                      list(q) + [0.0, 0.0], zeros, zeros)
+            J = np.vstack([np.array(lin)[:, :7], np.array(ang)[:, :7]])
+            e = np.concatenate([e_pos, e_rot])
+            JJt = J @ J.T + damping ** 2 * np.eye(6)
+            J_pinv = J.T @ np.linalg.inv(JJt)
+            dq = J_pinv @ e + (np.eye(7) - J_pinv @ J) @ (0.1 * (rest - q))
+            step = float(np.max(np.abs(dq)))
+            if step > 0.3:
+                dq *= 0.3 / step
+            q = np.clip(q + dq, lo, hi)
+        return q
+
     def _wrap_into_limits(self, q: np.ndarray) -> np.ndarray | None:
         """Shift revolute joints by ±2π into their limits; None if impossible."""
         q = q.copy()
@@ -202,14 +232,21 @@ class SimPanda:
         """(7,) arm joints reaching ``pose`` exactly as given (no symmetry flip), or None if
         the best solution is off by more than ``tol`` m / 3° or violates joint limits."""
         seed = self.q() if q_seed is None else np.asarray(q_seed, dtype=np.float64)
-        q = self._refine(pose.position, pose.quat_xyzw, seed, null_space=null_space)
-        q = self._wrap_into_limits(q)
-        if q is None:
-            return None
-        dp, da = self._pose_error(q, pose.position, pose.quat_xyzw)
-        if dp > tol or da > self.ANG_TOL:
-            return None
+        pos, orn = pose.position, pose.quat_xyzw
+        q = self._wrap_into_limits(self._refine(pos, orn, seed, null_space=null_space))
+        if q is None or not self._within(q, pos, orn, tol):
+            # Plain IK ignores joint limits; the clamped solver stays inside them.
+            q = self._dls(pos, orn, seed)
+            if not self._within(q, pos, orn, 1e-4):
+                q = self._refine(pos, orn, q, iters=3)  # polish to pybullet's accuracy
+                q = self._wrap_into_limits(q)
+            if q is None or not self._within(q, pos, orn, tol):
+                return None
         return q
+
+    def _within(self, q: np.ndarray, pos: np.ndarray, orn: np.ndarray, tol: float) -> bool:
+        dp, da = self._pose_error(q, pos, orn)
+        return dp <= tol and da <= self.ANG_TOL
 
     def solve_ik_robust(self, pose: Pose, q_seed: np.ndarray | None = None, *,
                         allow_flip: bool = True) -> np.ndarray | None:
