@@ -231,6 +231,18 @@ def decode_depth_png(data: bytes) -> np.ndarray:
     return mm.astype(np.float32) / 1000.0
 
 
+NOMINAL_HFOV_DEG = 60.0
+
+
+def nominal_intrinsics(width: int, height: int) -> CameraIntrinsics:
+    """A stand-in pinhole for images whose camera is unknown (plain labeled images, imported
+    KITE data): square pixels, horizontal field of view :data:`NOMINAL_HFOV_DEG`, principal
+    point at the image centre. Only the image size is meaningful; such rows have no depth and
+    no T_world_camera, so nothing metric is derived from it."""
+    f = width / (2.0 * np.tan(np.radians(NOMINAL_HFOV_DEG) / 2.0))
+    return CameraIntrinsics(int(width), int(height), f, f, (width - 1) / 2.0, (height - 1) / 2.0)
+
+
 def _intrinsics(row: Mapping, path: Path) -> CameraIntrinsics:
     K = row[G.INTRINSICS]
     if K is None or len(K) != 9:

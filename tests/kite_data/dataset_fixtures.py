@@ -80,3 +80,91 @@ def render(calib: CameraCalibration, boxes=(DEFAULT_BOX,), stamp_ns: int = 0,
         rgb[hitb] = b.rgb
     depth = np.where(np.isfinite(s_best), s_best, 0.0).astype(np.float32)
     return RGBDFrame(calib.name, stamp_ns, rgb, depth)
+
+
+# --------------------------------------------------------------------------------------------
+# Synthetic MCAP episodes (written with the real EpisodeWriter)
+# --------------------------------------------------------------------------------------------
+
+import json  # noqa: E402
+
+from kite_data import schema  # noqa: E402
+from kite_data.mcap_writer import EpisodeWriter, WriterOptions  # noqa: E402
+from kite_data.records import EpisodeMeta, Instruction, RobotState, WaypointMark  # noqa: E402
+
+T0 = 1_000_000_000
+STEP_NS = 1_000_000_000
+GRASP_DOWN = np.array([1.0, 0.0, 0.0, 0.0])  # xyzw: 180 deg about x, gripper pointing down
+PLACE_POINT = np.array([0.45, 0.15, TABLE_Z + 0.06])
+
+
+def box_grasp_point(box: Box = DEFAULT_BOX) -> np.ndarray:
+    """Where a top grasp of the box puts the end-effector point: 1 cm under its top face."""
+    return np.array(box.center) + [0.0, 0.0, box.half[2] - 0.01]
+
+
+@dataclass(frozen=True)
+class StepSpec:
+    skill: str
+    position: np.ndarray
+    boxes: tuple = (DEFAULT_BOX,)  # scene at this step's observation
+    gripper_width: float = 0.08
+
+
+def pick_steps(box: Box = DEFAULT_BOX) -> tuple[StepSpec, ...]:
+    return (StepSpec("pick", box_grasp_point(box), (box,)),)
+
+
+def pick_place_steps(box: Box = DEFAULT_BOX) -> tuple[StepSpec, ...]:
+    # At the place observation the box is in the hand (off the table in this synthetic scene).
+    return (StepSpec("pick", box_grasp_point(box), (box,)), StepSpec("place", PLACE_POINT, (), 0.0))
+
+
+class _MissingCalibrationWriter(EpisodeWriter):
+    """Writes no calibration message for the last camera (a broken recorder)."""
+
+    def _write_static(self, start_ns: int) -> None:  # noqa: D401 - test double of a private hook
+        from kite_data import mcap_messages as mm
+        cams = self.meta.cameras
+        for cam in cams[:-1]:
+            c = self._calibs[cam]
+            self._add(schema.topic_calibration(cam), start_ns,
+                      mm.calibration_to_pb(c.intrinsics, start_ns, schema.frame_camera(cam)).SerializeToString())
+        tfs = [mm.pose_to_frame_transform(self._calibs[c].T_world_camera, start_ns, schema.FRAME_WORLD,
+                                          schema.frame_camera(c)) for c in cams]
+        self._add(schema.TOPIC_TF, start_ns, mm.PbFrameTransforms(transforms=tfs).SerializeToString())
+
+
+def write_episode(path, episode_id: str, *, task: str = "pick", steps=None, success: bool | None = True,
+                  instruction: str = "pick up the red block", cameras=None, seed: int = 0,
+                  broken: str = "") -> "Path":
+    """Write one synthetic episode with EpisodeWriter (raw colour, exact pixels).
+
+    broken: "" | "missing_calibration" | "nan_pose" | "unfinished" (aborted -> .part kept).
+    """
+    cams = cameras or two_cameras()
+    steps = steps if steps is not None else (pick_place_steps() if task == "pick_place" else pick_steps())
+    meta = EpisodeMeta(episode_id=episode_id, schema_version=schema.SCHEMA_VERSION, robot="synthetic",
+                       cameras=tuple(cams), grounding_camera="front", task=task,
+                       skills=tuple(s.skill for s in steps), instruction=instruction, seed=seed, tier=1)
+    cls = _MissingCalibrationWriter if broken == "missing_calibration" else EpisodeWriter
+    w = cls(path, meta, list(cams.values()), WriterOptions(color_format="raw"), start_ns=T0 - 1)
+    w.write_instruction(Instruction(T0 - 1, instruction, meta.skills, task))
+    for k, spec in enumerate(steps):
+        obs = T0 + k * STEP_NS
+        for calib in cams.values():
+            w.write_frame(render(calib, boxes=spec.boxes, stamp_ns=obs))
+        pose = Pose(spec.position, GRASP_DOWN)
+        w.write_robot_state(RobotState(obs, np.zeros(9), pose, spec.gripper_width, False))
+        mark = WaypointMark(index=k, step=k, skill=spec.skill, stamp_ns=obs + STEP_NS // 2, pose=pose,
+                            gripper_width=spec.gripper_width, gripper_closed=spec.skill == "pick",
+                            observation_ns=obs, target="block")
+        if broken == "nan_pose":
+            d = json.loads(__import__("kite_data.mcap_messages", fromlist=["x"]).waypoint_to_json(mark))
+            d["position"][0] = float("nan")
+            w._add(schema.TOPIC_WAYPOINTS, mark.stamp_ns, json.dumps(d).encode())  # bypasses the writer's NaN guard
+        else:
+            w.write_waypoint(mark)
+    if broken == "unfinished":
+        return w.abort("killed")
+    return w.close(success=success)
