@@ -111,7 +111,7 @@ def project(points_cam: np.ndarray, intr: CameraIntrinsics) -> tuple[np.ndarray,
     """
     p = np.atleast_2d(np.asarray(points_cam, dtype=np.float64))
     z = p[:, 2]
-    with np.errstate(divide="ignore", invalid="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):  # tiny |z| -> inf, not a warning
         u = intr.fx * p[:, 0] / z + intr.cx
         v = intr.fy * p[:, 1] / z + intr.cy
     uv = np.stack([u, v], axis=1)
