@@ -1,0 +1,482 @@
+"""The labeling web app on viser: a thin wiring layer between browser events and
+:class:`annotator.session.LabelingSession` + :class:`annotator.store.LabelStore`.
+
+Each browser tab is a viser client with its own GUI, scene and queue position (its own
+:class:`ClientUI`). The image is a textured plane in the 3D scene; a click on it gives a
+world ray that we intersect with the plane, which yields the exact pixel at any zoom
+(:mod:`annotator.overlay`). Keypoints are drawn into the image and are also small draggable
+spheres; beside the image the step's fused point cloud shows, in red, the points the keypoint
+would mask for the skill policy.
+
+Safety: binds 127.0.0.1 unless told otherwise, hides viser's share (public tunnel) button, and
+reads only files under the episodes/images directories (see :mod:`annotator.items`).
+"""
+
+from __future__ import annotations
+
+import functools
+import logging
+import threading
+import time
+from collections import OrderedDict
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+import viser
+
+from kite_data import schema
+
+from annotator import overlay
+from annotator.items import ItemView, cloud_mask, load_view, scan_items
+from annotator.session import LabelingSession, QueueItem, SessionError
+from annotator.store import LabelStore
+
+log = logging.getLogger(__name__)
+
+IMAGE_NODE = "/image"
+CLOUD_NODE = "/cloud"
+MARKER_RADIUS = 0.015  # scene units (the image is 1 unit tall)
+
+# (label, hotkey, hint) of every action; each is a button and a command-palette entry.
+ACTIONS = (
+    ("Accept", "A", "accept the labels and go to the next unlabeled item"),
+    ("Reject", "R", "reject this frame (bad image) and go on"),
+    ("Skip", "S", "skip for now"),
+    ("Undo", "U", "undo the last change"),
+    ("Previous", "P", "previous item"),
+    ("Next", "N", "next item"),
+    ("First unlabeled", "F", "jump to the first unlabeled item"),
+    ("Add pair", "K", "add another (instruction, keypoint) pair to this image"),
+)
+
+
+class AnnotatorApp:
+    """``AnnotatorApp(episodes_dir, labels_path, images_dir=None, host, port).start()``."""
+
+    def __init__(self, episodes_dir: str | Path, labels_path: str | Path, images_dir: str | Path | None = None,
+                 host: str = "127.0.0.1", port: int = 8080, *, labeler: str = "", mask_radius_px: float = 10.0,
+                 n_points: int = 8000, progress: bool = False):
+        self.episodes_dir = Path(episodes_dir).resolve()
+        self.images_dir = None if images_dir is None else Path(images_dir).resolve()
+        self.host, self.port = host, int(port)
+        self.labeler, self.mask_radius_px, self.n_points = labeler, float(mask_radius_px), int(n_points)
+        scan = scan_items(self.episodes_dir, self.images_dir, progress=progress)
+        self.unreadable = scan.unreadable
+        self.store = LabelStore(labels_path)
+        refs = [s.ref for s in scan.items]
+        ids, self.changed_images = self.store.sync_items(refs)
+        self.orphans = self.store.orphans(refs)
+        self.specs = dict(zip(ids, scan.items))
+        queue = [QueueItem(i, s.ref.kind, s.title, s.instruction, s.skill or schema.SKILLS[0], s.projected)
+                 for i, s in zip(ids, scan.items)]
+        self.session = LabelingSession(queue, self.store.statuses(ids), self.store.stored_drafts(ids))
+        self._views: OrderedDict[int, ItemView | Exception] = OrderedDict()
+        self._views_lock = threading.Lock()
+        self._loading: dict[int, threading.Event] = {}
+        self._prefetcher = ThreadPoolExecutor(1, thread_name_prefix="kite-prefetch")
+        self.uis: dict[int, ClientUI] = {}
+        self._clients_lock = threading.Lock()
+        self._gone: set[int] = set()  # client ids are never reused by a server
+        self.metrics: dict[str, list[float]] = {"save_to_next_ready_s": [], "click_to_stored_s": []}
+        self.server: viser.ViserServer | None = None
+        log.info("queue: %d items (%d unreadable files, %d changed images, %d orphaned store items)",
+                 len(queue), len(self.unreadable), len(self.changed_images), len(self.orphans))
+
+    # ------------------------------------------------------------------ server
+
+    def start(self) -> "AnnotatorApp":
+        server = viser.ViserServer(host=self.host, port=self.port, verbose=False)
+        self.server = server
+        self.port = server.get_port()
+        server.gui.configure_theme(show_share_button=False, dark_mode=False)
+        server.gui.main_panel.dock_right()
+        server.scene.set_up_direction("-y")  # image rows grow downwards
+        cam = server.initial_camera
+        cam.fov = float(np.deg2rad(50.0))
+        cam.up = (0.0, -1.0, 0.0)
+        cam.position, cam.look_at = initial_view("Both")
+        server.on_client_connect(self._connect)
+        server.on_client_disconnect(self._disconnect)
+        log.info("kite-annotate serving on %s", self.url)
+        return self
+
+    @property
+    def url(self) -> str:
+        return f"http://{self.host}:{self.port}"
+
+    def stop(self) -> None:
+        if self.server is not None:
+            self.server.stop()
+            self.server = None
+        self._prefetcher.shutdown(wait=False, cancel_futures=True)
+        self.store.close()
+
+    def _connect(self, client: viser.ClientHandle) -> None:
+        cid = client.client_id
+        ui = ClientUI(self, client)
+        with self._clients_lock:
+            if cid in self._gone:  # the tab closed while we were building its GUI
+                self.session.leave(cid)
+                return
+            self.uis[cid] = ui
+        try:
+            ui.show_item()
+        except SessionError:
+            log.debug("client %s left while its first item was loading", cid)
+
+    def _disconnect(self, client: viser.ClientHandle) -> None:
+        with self._clients_lock:
+            self._gone.add(client.client_id)
+            self.uis.pop(client.client_id, None)
+            self.session.leave(client.client_id)
+
+    # ------------------------------------------------------------------ shared services
+
+    def view(self, item_id: int) -> ItemView:
+        """Decoded image/depth/cloud of an item (LRU cache; concurrent loads of one item wait)."""
+        while True:
+            with self._views_lock:
+                if item_id in self._views:
+                    self._views.move_to_end(item_id)
+                    v = self._views[item_id]
+                    if isinstance(v, Exception):
+                        raise v
+                    return v
+                ev = self._loading.get(item_id)
+                if ev is None:
+                    ev = self._loading[item_id] = threading.Event()
+                    break
+            ev.wait()
+        try:
+            spec = self.specs[item_id]
+            v = load_view(spec, self.episodes_dir, self.images_dir, n_points=self.n_points, seed=item_id)
+        except Exception as e:  # the file broke after the scan: show the error, keep going
+            log.warning("cannot load item %d (%s): %s", item_id, self.specs[item_id].title, e)
+            v = e
+        with self._views_lock:
+            self._views[item_id] = v
+            while len(self._views) > 32:
+                self._views.popitem(last=False)
+            self._loading.pop(item_id).set()
+        if isinstance(v, Exception):
+            raise v
+        return v
+
+    def prefetch(self, item_ids) -> None:
+        for i in item_ids:
+            with self._views_lock:
+                if i in self._views or i in self._loading:
+                    continue
+            self._prefetcher.submit(self._quiet_view, i)
+
+    def _quiet_view(self, item_id: int) -> None:
+        try:
+            self.view(item_id)
+        except Exception:
+            pass  # logged in view(); shown when the item is opened
+
+    def commit(self, changes, labeler: str) -> None:
+        created = self.store.apply(changes, labeler)
+        for ch in changes:
+            lid = created.get(getattr(getattr(ch, "draft", None), "key", None))
+            if lid is not None:
+                self.session.bind(ch.item_id, ch.draft.key, lid)
+
+    def refresh_progress(self) -> None:
+        for ui in list(self.uis.values()):
+            ui.show_progress()
+
+    def problems_markdown(self) -> str:
+        lines = [f"- unreadable: `{u.path}` ({u.reason[:160]})" for u in self.unreadable]
+        lines += [f"- changed since queued: `{c.image_path}`" for c in self.changed_images]
+        lines += [f"- no file any more (moved/deleted): `{r.episode_file or r.image_path}`"
+                  for _, r in self.orphans]
+        return "\n".join(lines)
+
+
+def initial_view(which: str, aspect: float = 4 / 3, gap: float = 0.25) -> tuple[tuple, tuple]:
+    """Camera (position, look_at) that frames the image, the cloud, or both (OpenCV axes:
+    the camera looks along +z at the image plane z = 0)."""
+    if which == "Image":
+        return (0.0, 0.0, -1.45), (0.0, 0.0, 0.0)
+    if which == "3D":
+        x = aspect + gap
+        return (x, 0.0, -1.6), (x, 0.0, 0.0)
+    x = (aspect + gap) / 2
+    return (x, 0.0, -2.9), (x, 0.0, 0.0)
+
+
+def _guarded(method):
+    """Serialise a client's callbacks (viser runs sync callbacks in a pool, possibly out of
+    order), ignore echoes of server-side assignments, and turn errors into notifications."""
+
+    @functools.wraps(method)
+    def run(self: "ClientUI", *args):
+        if any(getattr(a, "client", "n/a") is None for a in args):
+            return None  # our own `handle.value = ...` calls the update callbacks too
+        with self.lock:
+            try:
+                return method(self, *args)
+            except SessionError as e:
+                self.client.add_notification("Not done", str(e), auto_close_seconds=4.0, color="yellow")
+            except Exception as e:
+                log.exception("client %s: %s failed", self.client.client_id, method.__name__)
+                self.client.add_notification("Error", f"{type(e).__name__}: {e}", auto_close_seconds=8.0,
+                                             color="red")
+        return None
+
+    return run
+
+
+class ClientUI:
+    """GUI, scene nodes and event handlers of one browser tab."""
+
+    def __init__(self, app: AnnotatorApp, client: viser.ClientHandle):
+        self.app, self.client, self.cid = app, client, client.client_id
+        self.session = app.session
+        self.lock = threading.RLock()
+        self.item: QueueItem | None = None
+        self.view: ItemView | None = None
+        self.plane: overlay.ImagePlane | None = None
+        self.image = None
+        self.markers: dict[int, object] = {}
+        self.cloud = None
+        self.placement: overlay.CloudPlacement | None = None
+        self.dragging: int | None = None
+        self.session.join(self.cid)
+        self._build_gui()
+
+    # ------------------------------------------------------------------ layout
+
+    def _build_gui(self) -> None:
+        gui = self.client.gui
+        self.title = gui.add_markdown("")
+        self.progress = gui.add_progress_bar(0.0, color="green")
+        self.counts = gui.add_markdown("")
+        with gui.add_folder("Label"):
+            self.pair = gui.add_dropdown("Pair", ("1",), initial_value="1")
+            self.instruction = gui.add_text("Instruction", "")
+            self.skill = gui.add_dropdown("Skill", schema.SKILLS, initial_value=schema.SKILLS[0])
+            self.keypoint = gui.add_markdown("")
+            self.radius = gui.add_slider("Mask radius px", 1.0, 40.0, 1.0, self.app.mask_radius_px)
+        self.buttons, self.commands = {}, {}
+        for label, key, hint in ACTIONS:
+            b = gui.add_button(label, hint=f"{hint} [{key}]")
+            b.on_click(functools.partial(self._action, label))
+            self.buttons[label] = b
+            cmd = gui.add_command(label, description=hint, hotkey=key)
+            cmd.on_trigger(functools.partial(self._action, label))
+            self.commands[label] = cmd
+        for label, key in (("Next", "arrowright"), ("Previous", "arrowleft")):
+            gui.add_command(f"{label} ({key})", hotkey=key).on_trigger(functools.partial(self._action, label))
+        self.view_buttons = gui.add_button_group("View", ("Both", "Image", "3D"))
+        self.view_buttons.on_click(self._on_view)
+        with gui.add_folder("Settings", expand_by_default=False):
+            self.labeler = gui.add_text("Labeler", self.app.labeler)
+        problems = self.app.problems_markdown()
+        if problems:
+            with gui.add_folder("Problems"):
+                gui.add_markdown(problems)
+        self.pair.on_update(self._on_pair)
+        self.instruction.on_update(self._on_instruction)
+        self.skill.on_update(self._on_skill)
+        self.radius.on_update(self._on_radius)
+        self.labeler.on_update(self._on_labeler)
+
+    # ------------------------------------------------------------------ showing
+
+    def show_item(self) -> None:
+        with self.lock:
+            item = self.session.current(self.cid)
+            self.item = item
+            self.view = None
+            for h in self.markers.values():
+                h.remove()
+            self.markers = {}
+            if self.cloud is not None:
+                self.cloud.remove()
+                self.cloud = None
+            if item is None:
+                self.title.content = "**Nothing to label here.** Every item is done or open in another tab."
+                self._set_image(np.full((120, 160, 3), 235, np.uint8))
+                self.show_progress()
+                return
+            try:
+                self.view = self.app.view(item.item_id)
+                rgb = self.view.rgb
+            except Exception as e:
+                self.client.add_notification("Cannot load item", f"{item.title}: {e}", color="red")
+                rgb = np.full((120, 160, 3), 60, np.uint8)
+            self._set_image(rgb)
+            if self.view is not None and self.view.cloud is not None and self.view.calib is not None:
+                self.placement = overlay.place_cloud(self.view.cloud.xyz, self.view.calib, self.plane)
+                self.cloud = self.client.scene.add_point_cloud(
+                    CLOUD_NODE, self.placement.to_node(self.view.cloud.xyz), self.view.cloud.rgb,
+                    point_size=0.008, position=tuple(self.placement.offset), wxyz=self.placement.wxyz)
+            self.refresh(fields=True)
+            self.show_progress()
+        i = self.session.index(self.cid)
+        items = self.session.items
+        self.app.prefetch([items[j].item_id for j in (i + 1, i + 2) if j < len(items)])
+
+    def _set_image(self, rgb: np.ndarray) -> None:
+        h, w = rgb.shape[:2]
+        plane = overlay.ImagePlane(w, h)
+        if self.image is not None and plane == self.plane:
+            return
+        if self.image is not None:
+            self.image.remove()
+        self.plane = plane
+        self.image = self.client.scene.add_image(IMAGE_NODE, rgb, plane.render_width, plane.render_height,
+                                                 format="jpeg", jpeg_quality=92)
+        self.image.on_click(self._on_image_click)
+
+    def refresh(self, *, fields: bool = False) -> None:
+        """Redraw overlay, markers, mask and texts from the session's drafts."""
+        item = self.item
+        if item is None or self.plane is None:
+            return
+        drafts = self.session.drafts(self.cid)
+        active = self.session.active(self.cid)
+        radius = float(self.radius.value)
+        marks = [overlay.Marker(d.u, d.v, i + 1, i == active, d.source == "projected")
+                 for i, d in enumerate(drafts) if d.u is not None]
+        if self.view is not None:
+            self.image.image = overlay.draw_overlay(self.view.rgb, marks, radius)
+        for i, d in enumerate(drafts):
+            if d.u is None:
+                continue
+            x, y = self.plane.pixel_to_local(d.u, d.v)
+            colour = overlay.ACTIVE if i == active else overlay.OTHER
+            if i not in self.markers:
+                h = self.client.scene.add_icosphere(f"{IMAGE_NODE}/kp{i}", radius=MARKER_RADIUS, color=colour,
+                                                    position=(x, y, -0.004))
+                h.on_drag(functools.partial(self._on_drag, i))
+                self.markers[i] = h
+            elif self.dragging != i:
+                self.markers[i].position = (x, y, -0.004)
+                self.markers[i].color = colour
+        for i in [k for k in self.markers if k >= len(drafts) or drafts[k].u is None]:
+            self.markers.pop(i).remove()
+        if self.cloud is not None and self.view is not None:
+            d = drafts[active]
+            mask = cloud_mask(self.view, [] if d.u is None else [(d.u, d.v)], radius)
+            self.cloud.colors = overlay.highlight(self.view.cloud.rgb, mask)
+        d = drafts[active]
+        where = "not placed — click the image" if d.u is None else f"(u, v) = ({d.u:.1f}, {d.v:.1f}) px"
+        self.keypoint.content = f"**Keypoint {active + 1}:** {where} · source `{d.source}`"
+        options = tuple(str(i + 1) for i in range(len(drafts)))
+        if self.pair.options != options:
+            self.pair.options = options
+        self.pair.value = str(active + 1)
+        if fields:  # never while the labeler types: it would overwrite newer keystrokes
+            self.instruction.value = d.instruction
+            if d.skill in self.skill.options:
+                self.skill.value = d.skill
+        status = self.session.status(item.item_id)
+        idx = self.session.index(self.cid)
+        self.title.content = (f"**Item {idx + 1} / {len(self.session.items)}** · `{status}`  \n{item.title}")
+
+    def show_progress(self) -> None:
+        c = self.session.counts()
+        self.progress.value = 100.0 * c.fraction_done
+        self.counts.content = (f"**{c.labeled}** labeled · **{c.rejected}** rejected · **{c.left}** left"
+                               f" (of {c.total}; {c.skipped} skipped)")
+
+    # ------------------------------------------------------------------ events
+
+    def _labeler(self) -> str:
+        return str(self.labeler.value).strip() or self.app.labeler
+
+    @_guarded
+    def _on_image_click(self, event) -> None:
+        t0 = time.perf_counter()
+        if self.plane is None or self.item is None:
+            return
+        uv = self.plane.ray_to_pixel(event.ray_origin, event.ray_direction)
+        if uv is None or not self.plane.contains(*uv):
+            return
+        self.app.commit(self.session.place(self.cid, *uv), self._labeler())
+        self.app.metrics["click_to_stored_s"].append(time.perf_counter() - t0)
+        self.refresh()
+
+    def _drag_pixel(self, event) -> tuple[float, float] | None:
+        cam = np.asarray(event.client.camera.position, float)
+        return self.plane.ray_to_pixel(cam, np.asarray(event.end_position, float) - cam)
+
+    @_guarded
+    def _on_drag(self, index: int, event) -> None:
+        if self.plane is None or index not in self.markers:
+            return
+        if event.phase == "start":
+            self.dragging = index
+            self.session.select(self.cid, index)
+            return
+        if self.dragging != index:
+            return  # an update processed after its drag ended
+        uv = self._drag_pixel(event)
+        if uv is None:
+            return
+        uv = self.plane.clamp(*uv)
+        if event.phase == "update":
+            x, y = self.plane.pixel_to_local(*uv)
+            self.markers[index].position = (x, y, -0.004)
+            return
+        self.dragging = None
+        self.app.commit(self.session.place(self.cid, *uv, draft=index), self._labeler())
+        self.refresh()
+
+    @_guarded
+    def _on_instruction(self, event) -> None:
+        self.app.commit(self.session.set_instruction(self.cid, self.instruction.value), self._labeler())
+        self.refresh()
+
+    @_guarded
+    def _on_skill(self, event) -> None:
+        self.app.commit(self.session.set_skill(self.cid, self.skill.value), self._labeler())
+        self.refresh()
+
+    @_guarded
+    def _on_pair(self, event) -> None:
+        self.session.select(self.cid, int(self.pair.value) - 1)
+        self.refresh(fields=True)
+
+    @_guarded
+    def _on_radius(self, event) -> None:
+        self.refresh()
+
+    @_guarded
+    def _on_labeler(self, event) -> None:
+        pass  # read at each write
+
+    @_guarded
+    def _on_view(self, event) -> None:
+        aspect = self.plane.render_width if self.plane is not None else 4 / 3
+        position, look_at = initial_view(self.view_buttons.value, aspect)
+        with self.client.atomic():
+            self.client.camera.up_direction = (0.0, -1.0, 0.0)
+            self.client.camera.position = position
+            self.client.camera.look_at = look_at
+
+    @_guarded
+    def _action(self, label: str, event) -> None:
+        t0 = time.perf_counter()
+        before = self.session.current(self.cid)
+        s, cid = self.session, self.cid
+        if label in ("Accept", "Reject", "Skip"):
+            changes = {"Accept": s.accept, "Reject": s.reject, "Skip": s.skip}[label](cid)
+            self.app.commit(changes, self._labeler())
+        elif label == "Undo":
+            self.app.commit(s.undo(cid), self._labeler())
+        elif label == "Add pair":
+            s.add_pair(cid)
+        else:
+            {"Previous": s.previous, "Next": s.next, "First unlabeled": s.first_unlabeled}[label](cid)
+        if s.current(cid) != before:
+            self.show_item()
+            if label in ("Accept", "Reject", "Skip"):
+                self.app.metrics["save_to_next_ready_s"].append(time.perf_counter() - t0)
+        else:
+            self.refresh(fields=True)
+        self.app.refresh_progress()
