@@ -21,7 +21,7 @@ import numpy as np
 import pybullet
 
 from kite_data.records import CameraCalibration, CameraIntrinsics, Pose, RGBDFrame
-from robot.sim.world import SimWorld
+from robot.sim.world import SimWorld, quiet_c_output
 
 log = logging.getLogger(__name__)
 
@@ -90,9 +90,14 @@ class SimCamera:
             flags = pybullet.ER_NO_SEGMENTATION_MASK
         renderer = (pybullet.ER_BULLET_HARDWARE_OPENGL if self.world.renderer == "egl"
                     else pybullet.ER_TINY_RENDERER)
-        _, _, rgba, zbuf, seg = p.getCameraImage(self.width, self.height, self._view, self._proj,
-                                                 shadow=int(self.shadows), flags=flags,
-                                                 renderer=renderer)
+        args = dict(shadow=int(self.shadows), flags=flags, renderer=renderer)
+        if self.world.renderer == "egl" and not self.world._egl_rendered:
+            with quiet_c_output():  # the plugin prints its GL vendor on the first render
+                out = p.getCameraImage(self.width, self.height, self._view, self._proj, **args)
+            self.world._egl_rendered = True
+        else:
+            out = p.getCameraImage(self.width, self.height, self._view, self._proj, **args)
+        _, _, rgba, zbuf, seg = out
         return rgba, zbuf, seg
 
     def _frame(self, rgba, zbuf) -> RGBDFrame:

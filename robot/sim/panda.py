@@ -30,7 +30,7 @@ from pybullet_utils.bullet_client import BulletClient
 from kite_data.geometry import quat_angle, quat_multiply, slerp
 from kite_data.records import Pose, RobotState
 from robot.protocols import TickCallback
-from robot.sim.world import SimWorld
+from robot.sim.world import SimWorld, quiet_c_output
 
 log = logging.getLogger(__name__)
 
@@ -93,8 +93,16 @@ class SimPanda:
             # Stock URDF values, made explicit: a grasp holds while 2·mu·F > m·g.
             self.p.changeDynamics(self.body, j, lateralFriction=finger_friction,
                                   spinningFriction=0.1, frictionAnchor=True)
+        # The URDF <mimic> is ignored; without a coupling, two force-saturated finger motors
+        # leave a held object free to slide along the closing axis. A gear constraint keeps the
+        # fingers symmetric (as the real gripper's mechanism does).
+        gear = self.p.createConstraint(self.body, FINGER_JOINTS[0], self.body, FINGER_JOINTS[1],
+                                       jointType=pybullet.JOINT_GEAR, jointAxis=[1, 0, 0],
+                                       parentFramePosition=[0, 0, 0], childFramePosition=[0, 0, 0])
+        self.p.changeConstraint(gear, gearRatio=-1, erp=0.1, maxForce=50)
         # Kinematic twin for IK refinement: its own client so probing never disturbs physics.
-        self._shadow = BulletClient(connection_mode=pybullet.DIRECT)
+        with quiet_c_output((1,)):
+            self._shadow = BulletClient(connection_mode=pybullet.DIRECT)
         if self._shadow._client < 0:
             raise RuntimeError("could not connect the IK shadow client")
         import pybullet_data

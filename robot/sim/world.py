@@ -36,6 +36,11 @@ log = logging.getLogger(__name__)
 #: Sim time 0 maps to this log time (ns), so stamps are positive and identical across runs.
 EPOCH_NS = 1_000_000_000
 
+# The EGL plugin keeps process-wide state: with two EGL clients alive, removing bodies in one
+# corrupts the other's renders, and unloading it in one (disconnect) segfaults the other's next
+# render (measured). So at most one EGL world lives per process; others use TinyRenderer.
+_live_egl_worlds: set[int] = set()
+
 
 @dataclass(frozen=True)
 class SimConfig:
@@ -65,26 +70,28 @@ class SimConfig:
 
 
 @contextlib.contextmanager
-def _quiet_stdout() -> Iterator[None]:
-    """Silence C-level printf to fd 1 (the EGL plugin chatters); library code must not print."""
-    try:
-        fd = sys.stdout.fileno()
-    except (AttributeError, OSError, ValueError):
-        yield
-        return
-    sys.stdout.flush()
-    saved = os.dup(fd)
+def quiet_c_output(fds: tuple[int, ...] = (1, 2)) -> Iterator[None]:
+    """Silence C-level writes to stdout/stderr (the EGL plugin chatters on load and first
+    render); library code must not print. Python-level streams are flushed first."""
+    saved: list[tuple[int, int]] = []
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (AttributeError, OSError, ValueError):
+            pass
     try:
         with open(os.devnull, "w") as devnull:
-            os.dup2(devnull.fileno(), fd)
+            for fd in fds:
+                try:
+                    saved.append((fd, os.dup(fd)))
+                    os.dup2(devnull.fileno(), fd)
+                except OSError:
+                    pass
             yield
     finally:
-        try:
-            sys.stdout.flush()
-        except (OSError, ValueError):
-            pass
-        os.dup2(saved, fd)
-        os.close(saved)
+        for fd, dup in saved:
+            os.dup2(dup, fd)
+            os.close(dup)
 
 
 def _egl_plugin_path() -> str | None:
@@ -103,7 +110,8 @@ class SimWorld:
 
     def __init__(self, config: SimConfig = SimConfig()) -> None:
         self.config = config
-        self.p: BulletClient = BulletClient(connection_mode=pybullet.DIRECT)
+        with quiet_c_output((1,)):  # connect prints "argv[0]="
+            self.p: BulletClient = BulletClient(connection_mode=pybullet.DIRECT)
         cid = self.p._client
         if cid < 0:
             raise RuntimeError("pybullet.connect(DIRECT) failed: no physics client")
@@ -119,15 +127,20 @@ class SimWorld:
         self._dt = Fraction(config.timestep).limit_denominator(1_000_000)
         self._tick_period = 1 / Fraction(config.control_rate_hz).limit_denominator(1_000_000)
         self._egl_plugin = -1
+        self._egl_rendered = False  # first EGL render prints; camera.py silences it
         self.renderer = "tiny"
-        if config.use_egl:
+        if config.use_egl and _live_egl_worlds:
+            log.warning("another SimWorld in this process already uses EGL; this one renders "
+                        "with TinyRenderer (EGL clients corrupt each other)")
+        elif config.use_egl:
             # Must happen before any body exists: earlier bodies are invisible to EGL.
             path = _egl_plugin_path()
             if path is not None:
-                with _quiet_stdout():
+                with quiet_c_output():
                     self._egl_plugin = self.p.loadPlugin(path, "_eglRendererPlugin")
             if self._egl_plugin >= 0:
                 self.renderer = "egl"
+                _live_egl_worlds.add(id(self))
             else:
                 log.warning("EGL renderer plugin unavailable (path=%s); using TinyRenderer", path)
         self.p.setPhysicsEngineParameter(fixedTimeStep=config.timestep,
@@ -158,8 +171,9 @@ class SimWorld:
                 log.exception("SimWorld close callback %r failed", cb)
         self._close_callbacks.clear()
         try:
-            with _quiet_stdout():
+            with quiet_c_output():
                 self.p.disconnect()
+            _live_egl_worlds.discard(id(self))
         finally:
             shutil.rmtree(self._tmpdir, ignore_errors=True)
 

@@ -144,7 +144,7 @@ def test_pick_lifts_box_and_place_releases_it_at_target(tiny_world):
     tiny_world.step(120)
     assert out.reached and box not in robot.grasped_bodies()
     rest = tiny_world.base_pose(box).position
-    assert np.linalg.norm(rest[:2] - target[:2]) < 0.03 and abs(rest[2] - z0) < 0.005
+    assert np.linalg.norm(rest[:2] - target[:2]) < 0.01 and abs(rest[2] - z0) < 0.005
 
 
 def test_open_pulls_drawer_and_close_pushes_it_shut(tiny_world):
