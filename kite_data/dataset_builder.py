@@ -232,14 +232,22 @@ class _RowGroupWriter:
         return self.n
 
 
-def _prepare_out_dir(out_dir: Path) -> None:
+def prepare_out_dir(out_dir: Path) -> None:
+    """Refuse (ValueError) an existing ``out_dir`` that is not a KITE dataset: we only ever
+    replace our own output."""
     if out_dir.exists() and (not out_dir.is_dir() or (any(out_dir.iterdir())
                                                      and not (out_dir / schema.DATASET_MANIFEST).exists())):
         raise ValueError(f"output {out_dir} exists and is not a KITE dataset (no {schema.DATASET_MANIFEST}); "
                          "refusing to replace it")
 
 
-def _swap_in(tmp: Path, out_dir: Path) -> None:
+def temp_dir_for(out_dir: Path) -> Path:
+    """A fresh build directory next to ``out_dir`` (same filesystem, so renames are atomic)."""
+    return out_dir.with_name(f".{out_dir.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}")
+
+
+def swap_in(tmp: Path, out_dir: Path) -> None:
+    """Replace ``out_dir`` by ``tmp``: rename the old one away, the new one in, delete the old."""
     old = out_dir.with_name(f".{out_dir.name}.old-{uuid.uuid4().hex[:8]}")
     if out_dir.exists():
         out_dir.rename(old)
@@ -261,7 +269,7 @@ def build_dataset(episodes_dir: str | Path, out_dir: str | Path, *, labels: str 
         raise ValueError(f"n_points={n_points} must be positive")
     params = BuildParams(n_points=n_points, voxel_m=voxel_m, box=box, split_fractions=check_fractions(split_fractions),
                          include_failed=include_failed, mask_radius_px=mask_radius_px)
-    _prepare_out_dir(out_dir)
+    prepare_out_dir(out_dir)
     files = sorted({p for pat in EPISODE_PATTERNS for p in episodes_dir.glob(pat) if p.is_file()})
     rels = [p.relative_to(episodes_dir).as_posix() for p in files]
 
@@ -279,7 +287,7 @@ def build_dataset(episodes_dir: str | Path, out_dir: str | Path, *, labels: str 
                                           Path(images_dir) if images_dir else None, params.split_fractions)
     label_skips += skips
 
-    tmp = out_dir.with_name(f".{out_dir.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}")
+    tmp = temp_dir_for(out_dir)
     parts = tmp / "_parts"
     parts.mkdir(parents=True)
     try:
@@ -287,7 +295,7 @@ def build_dataset(episodes_dir: str | Path, out_dir: str | Path, *, labels: str 
         outcomes = _run_jobs(jobs, workers, progress)
         report = _assemble(tmp, out_dir, outcomes, image_rows, label_skips, params, labels, len(files))
         if report.written:
-            _swap_in(tmp, out_dir)
+            swap_in(tmp, out_dir)
     finally:
         if tmp.exists():
             shutil.rmtree(tmp)

@@ -13,7 +13,6 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
-import open3d as o3d
 
 from kite_data import geometry
 from kite_data.records import CameraCalibration, RGBDFrame
@@ -69,6 +68,8 @@ def frame_to_world_points(frame: RGBDFrame, calib: CameraCalibration, stride: in
 def voxel_downsample(xyz: np.ndarray, rgb: np.ndarray, voxel_m: float) -> tuple[np.ndarray, np.ndarray]:
     """Average points (and colours) per voxel with open3d; output sorted by position so the
     order (and so the seeded sample after it) does not depend on hash-map iteration."""
+    import open3d as o3d  # deferred: importing open3d costs ~2 s, and most importers never fuse
+
     pcd = o3d.geometry.PointCloud()
     pcd.points = o3d.utility.Vector3dVector(np.asarray(xyz, dtype=np.float64))
     pcd.colors = o3d.utility.Vector3dVector(np.asarray(rgb, dtype=np.float64) / 255.0)
