@@ -1,0 +1,62 @@
+"""Fixtures for the training tests: tiny synthetic datasets, a tiny random CLIP checkpoint
+directory (transformers ``save_pretrained`` layout with a real BPE tokenizer), and a small
+dataset built from recorded PyBullet episodes (see ``sim_dataset``)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+import torch
+
+from tests.training.synthetic_scenes import write_synthetic_dataset
+
+torch.set_num_threads(1)
+torch.set_flush_denormal(True)
+
+
+@pytest.fixture(scope="session")
+def synthetic_dataset(tmp_path_factory) -> Path:
+    """8 train + 3 val synthetic top-down scenes at 80x64, 1024 points per cloud."""
+    return write_synthetic_dataset(tmp_path_factory.mktemp("syn") / "ds", 8, 3)
+
+
+def _bytes_to_unicode() -> dict[int, str]:
+    bs = list(range(ord("!"), ord("~") + 1)) + list(range(ord("¡"), ord("¬") + 1)) + list(range(ord("®"), ord("ÿ") + 1))
+    cs = bs[:]
+    n = 0
+    for b in range(256):
+        if b not in bs:
+            bs.append(b)
+            cs.append(256 + n)
+            n += 1
+    return dict(zip(bs, (chr(c) for c in cs)))
+
+
+def write_tiny_clip(path: Path) -> Path:
+    """A random-weight CLIPModel (ViT, patch 8) + byte-level BPE tokenizer files + preprocessor."""
+    from transformers import CLIPConfig, CLIPModel
+
+    chars = list(_bytes_to_unicode().values())
+    vocab = {t: i for i, t in enumerate(chars + [c + "</w>" for c in chars] + ["<|startoftext|>", "<|endoftext|>"])}
+    cfg = CLIPConfig(
+        text_config=dict(hidden_size=32, intermediate_size=64, num_attention_heads=2, num_hidden_layers=2,
+                         vocab_size=len(vocab), max_position_embeddings=32,
+                         bos_token_id=vocab["<|startoftext|>"], eos_token_id=vocab["<|endoftext|>"],
+                         pad_token_id=vocab["<|endoftext|>"]),
+        vision_config=dict(hidden_size=32, intermediate_size=64, num_attention_heads=2, num_hidden_layers=2,
+                           image_size=32, patch_size=8),
+        projection_dim=24)
+    torch.manual_seed(0)
+    CLIPModel(cfg).save_pretrained(path)
+    (path / "vocab.json").write_text(json.dumps(vocab))
+    (path / "merges.txt").write_text("#version: 0.2\n")
+    (path / "preprocessor_config.json").write_text(json.dumps(
+        {"image_mean": [0.5, 0.5, 0.5], "image_std": [0.25, 0.25, 0.25]}))
+    return path
+
+
+@pytest.fixture(scope="session")
+def tiny_clip_dir(tmp_path_factory) -> Path:
+    return write_tiny_clip(tmp_path_factory.mktemp("clip") / "tiny-clip")
