@@ -131,6 +131,7 @@ class EpisodeWriter:
             os.fsync(self._file.fileno())
         except BaseException:
             self._file.close()
+            self.part.unlink(missing_ok=True)  # holds nothing but a header
             raise
         self._last_flush = time.monotonic()
 
@@ -271,7 +272,11 @@ class EpisodeWriter:
         if self._closed:
             return
         if exc_type is not None:
-            self.abort(f"{exc_type.__name__}: {exc}")
+            try:
+                self.abort(f"{exc_type.__name__}: {exc}")
+            except Exception:  # don't mask the exception that got us here
+                log.exception("%s: could not finalise the aborted episode; %s left as is",
+                              self.path, self.part)
         else:
             log.warning("%s: left `with` without close(); closing with success=None", self.path)
             self.close(success=None)

@@ -107,6 +107,7 @@ class EpisodeRecorder:
         self._state_period = int(1e9 / state_rate_hz)
         self._last_stream: int | None = None
         self._last_state: int | None = None
+        self._last_complete: int | None = None  # stamp of the last capture with every camera
         self._stats = RecordStats(frames={n: 0 for n in names})
         self.writer = EpisodeWriter(path, meta, [c.calibration() for c in self.cameras], options,
                                     start_ns=int(clock()))
@@ -120,6 +121,11 @@ class EpisodeRecorder:
 
     def _capture_all(self, *, tolerate_failures: bool) -> int:
         stamp = int(self.clock())
+        if stamp == self._last_complete:
+            # The clock has not moved since a capture that got every camera (a sim paused
+            # between a stream tick and an observation): those frames are this observation.
+            return stamp
+        ok = True
         for cam in self.cameras:
             t0 = time.perf_counter()
             try:
@@ -130,6 +136,7 @@ class EpisodeRecorder:
                 # A stream frame lost to a flaky camera must not end the episode.
                 log.warning("camera %r: capture failed at %d; frame dropped", cam.name, stamp, exc_info=True)
                 self._stats.dropped += 1
+                ok = False
                 continue
             finally:
                 self._stats.capture_s += time.perf_counter() - t0
@@ -138,6 +145,7 @@ class EpisodeRecorder:
             self._timed_write(self.writer.write_frame, frame, log_time_ns=stamp)
             self._stats.frames[cam.name] += 1
         self._last_stream = stamp
+        self._last_complete = stamp if ok else None
         return stamp
 
     def on_tick(self, state: RobotState) -> None:

@@ -119,6 +119,21 @@ def test_observation_and_waypoint_frames_share_one_stamp(tmp_path):
         assert [s.stamp_ns for s in r.robot_states()] == [T0 + 700 * MS]
 
 
+def test_observation_at_an_unchanged_clock_reuses_the_stream_frames(tmp_path):
+    clock = FakeClock()
+    rec, cams = _recorder(tmp_path, clock, stream_rate_hz=2.0)
+    with rec:
+        rec.on_tick(make_state(0, clock()))  # stream capture at T0
+        assert rec.capture_observation() == T0  # sim clock has not moved: same frames
+        assert [c.captures for c in cams] == [1, 1]
+        clock.t += MS
+        assert rec.capture_observation() == T0 + MS
+        assert [c.captures for c in cams] == [2, 2]
+        path = rec.finish(success=True)
+    with EpisodeReader(path) as r:
+        assert len(list(r.frames("front"))) == 2
+
+
 def test_stream_failures_and_late_ticks_count_as_drops(tmp_path):
     clock = FakeClock()
     calib = calibrations()
@@ -133,6 +148,7 @@ def test_stream_failures_and_late_ticks_count_as_drops(tmp_path):
         assert s.frames == {"front": 3, "wrist": 4}
         assert s.dropped == 1 + 2
         cams[0].fail_at = {cams[0].captures}
+        clock.t += MS
         with pytest.raises(TimeoutError):  # an observation the dataset needs must not be skipped
             rec.capture_observation()
         path = rec.finish(success=False)
