@@ -20,7 +20,9 @@ Waypoint semantics per skill (what a demonstrator must mark):
 * ``open``  — the grasp pose on the closed drawer's handle (horizontal approach, fingers
   closing vertically on the bar); the controller pulls ``pull_distance`` back along ``-z``.
 * ``close`` — the handle pose *with the drawer closed* (the end of the push); the push starts
-  ``push_distance`` back along ``-z`` (about 5 cm in front of a drawer opened 20 cm).
+  ``push_distance`` back along ``-z`` (about 5 cm in front of a drawer opened 20 cm). The
+  closed fingertips (11 mm past the EE) meet the bar first, so the push may stall up to
+  ``push_stall`` short of the waypoint and still count as reached.
 
 Success of the task is judged by explicit predicates elsewhere; :class:`SkillOutcome` only says
 whether every commanded motion reached its target.
@@ -52,7 +54,9 @@ class SkillParams:
     pick; place_height: release height above a place waypoint; speed: mean Cartesian speed;
     transit_clearance: moves between distant xy locations travel at least this far above the
     goal; joint_move_angle: reorientations larger than this use a joint-space move;
-    pull_distance: drawer pull length (open); push_distance: push length (close).
+    pull_distance: drawer pull length (open); push_distance: push length (close);
+    push_stall: a push that stops at most this short of its waypoint along the approach axis
+    (and within 5 mm across it) still counts as reached: the closed drawer blocked it.
     """
 
     approach_offset: float = 0.05
@@ -63,6 +67,7 @@ class SkillParams:
     joint_move_angle: float = math.radians(30.0)
     pull_distance: float = 0.15
     push_distance: float = 0.25
+    push_stall: float = 0.03
 
 
 @dataclass(frozen=True)
@@ -143,6 +148,20 @@ class _Run:
             log.info("%s: %s did not reach %s", self.skill, label, np.round(pose.position, 3))
         return ok
 
+    def push(self, label: str, pose: Pose) -> bool:
+        """A move that contact may legitimately stop short of ``pose`` along its approach."""
+        if self.robot.move_to(pose, speed=self.p.speed, linear=True):
+            return True
+        d = self.robot.state().ee_pose.position - pose.position
+        along = float(np.dot(d, approach_axis(pose)))
+        across = float(np.linalg.norm(d - along * approach_axis(pose)))
+        if -self.p.push_stall <= along <= 0.005 and across < 0.005:
+            return True
+        self.missed.append(label)
+        log.info("%s: %s stopped %.1f mm along / %.1f mm across from the target", self.skill,
+                 label, along * 1e3, across * 1e3)
+        return False
+
     def transit(self, goal: Pose) -> bool:
         """Reach ``goal`` from wherever the arm is without sweeping low across the table:
         a joint-space move for large reorientations, else rise / traverse / descend."""
@@ -208,7 +227,7 @@ def execute_close(robot: Robot, waypoint: Pose, p: SkillParams = SkillParams()) 
     run = _Run(robot, "close", p)
     robot.set_gripper(close=True)
     run.transit(along_approach(waypoint, -p.push_distance))
-    run.move("push", waypoint)
+    run.push("push", waypoint)
     end = robot.state().ee_pose
     run.move("retreat", along_approach(end, -p.approach_offset))
     return run.outcome(robot.state().gripper_width)

@@ -362,6 +362,12 @@ class SimPanda:
                 pos = start.position + s * (target.position - start.position)
                 orn = slerp(start.quat_xyzw, target.quat_xyzw, s)
                 sol = self.solve_ik(Pose(pos, orn), q, tol=0.02)
+                if sol is not None and float(np.max(np.abs(sol - q))) > 0.35:
+                    # A jump this big in 1/60 s is a branch switch (or a 2π wrap), not motion:
+                    # follow the current branch with the limit-respecting solver instead.
+                    sol = self._dls(pos, orn, q, iters=30)
+                    if not self._within(sol, pos, orn, 0.02):
+                        sol = None
                 if sol is not None:
                     q = sol
                     self._command_arm(q)

@@ -204,3 +204,27 @@ def test_same_calls_give_bit_identical_states_and_images():
     a = _run_episode(3)
     b = _run_episode(3)
     assert a == b
+
+
+def test_second_live_world_falls_back_to_tiny_and_survives_first_close():
+    first = SimWorld(SimConfig(use_egl=True))
+    second = SimWorld(SimConfig(use_egl=True))
+    try:
+        if first.renderer != "egl":
+            pytest.skip("EGL plugin not available here")
+        assert second.renderer == "tiny"  # two live EGL clients corrupt each other's renders
+        add_table(second)
+        cam = SimCamera(second, "c", (1.3, 0.4, 1.3), (0.5, 0.0, 0.6), width=160, height=120)
+        before = cam.capture()
+        first.close()  # unloading EGL must not disturb the other world's renders
+        after = cam.capture()
+        assert np.array_equal(before.rgb, after.rgb) and np.array_equal(before.depth_m, after.depth_m)
+        assert (before.depth_m > 0).mean() > 0.5
+    finally:
+        first.close()
+        second.close()
+    third = SimWorld(SimConfig(use_egl=True))
+    try:
+        assert third.renderer == "egl"
+    finally:
+        third.close()

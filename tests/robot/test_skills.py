@@ -158,8 +158,37 @@ def test_open_pulls_drawer_and_close_pushes_it_shut(tiny_world):
     out = execute_open(robot, horizontal_grasp_pose(handle, (0.0, 1.0)))
     opened = tiny_world.p.getJointState(cab, 0)[0]
     assert out.reached and opened >= 0.10
-    # Close waypoint: fingertips (11 mm past the EE) against the bar of the closed drawer.
-    push_end = handle - [0.0, 0.0112 + 0.007, 0.0]
-    out = execute_close(robot, horizontal_grasp_pose(push_end, (0.0, 1.0)))
-    assert tiny_world.p.getJointState(cab, 0)[0] < 0.01
+    # Close waypoint: the handle pose of the closed drawer; the fingertips stall the push short.
+    out = execute_close(robot, horizontal_grasp_pose(handle, (0.0, 1.0)))
+    assert out.reached, out.detail
+    assert tiny_world.p.getJointState(cab, 0)[0] < 0.005
     assert not robot.grasped_bodies()
+
+
+def test_open_close_every_drawer_of_the_generated_cabinet(tiny_world):
+    """H2's 3-drawer cabinet, placed as the workcell does (front toward -y at y 0.3)."""
+    from robot.sim import cabinet
+
+    add_table(tiny_world)
+    robot = SimPanda(tiny_world)
+    spec = cabinet.make_cabinet(np.random.default_rng(0))
+    axis_b = np.asarray(spec.opening_axis, dtype=np.float64)
+    yaw = -math.pi / 2 - math.atan2(axis_b[1], axis_b[0])
+    base = Pose(np.zeros(3), np.array([0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2)]))
+    centre = base.transform_points(np.array([spec.handle_center[d] for d in spec.drawers]).mean(0)[None])[0]
+    base = Pose(np.array([0.5 - centre[0], 0.3 - centre[1], TABLE_TOP_Z]), base.quat_xyzw)
+    cab = tiny_world.load_urdf_text(spec.urdf, base.position, base.quat_xyzw, fixed=True)
+    cabinet.release_drawers(tiny_world.p, cab, spec)
+    joints = cabinet.drawer_joint_indices(tiny_world.p, cab, spec)
+    opening = base.matrix()[:3, :3] @ axis_b
+    for d in spec.drawers:
+        handle = base.transform_points(np.array(spec.handle_center[d])[None])[0]
+        grasp = horizontal_grasp_pose(handle, -opening[:2])
+        out = execute_open(robot, grasp)
+        assert out.reached, (d, out.detail)
+        assert tiny_world.p.getJointState(cab, joints[d])[0] >= 0.10, d
+        others = [tiny_world.p.getJointState(cab, joints[e])[0] for e in spec.drawers if e != d]
+        assert max(others) < 0.01, (d, others)
+        out = execute_close(robot, grasp)
+        assert out.reached, (d, out.detail)
+        assert tiny_world.p.getJointState(cab, joints[d])[0] < 0.005, d
