@@ -90,7 +90,7 @@ class McapIndex:
                 return False
             self.metadata = list(reader.iter_metadata())
         except Exception as e:  # any damage to footer/summary -> salvage instead
-            self.problems.append(f"footer/summary unreadable ({type(e).__name__}: {e})")
+            self.problems.append(f"no valid footer/summary ({type(e).__name__})")
             return False
         self.schemas, self.channels = dict(summary.schemas), dict(summary.channels)
         self._chunk_indexes = summary.chunk_indexes

@@ -317,11 +317,15 @@ def meta_from_dict(d: dict[str, str]) -> EpisodeMeta:
 
 
 def joints_to_json(stamp_ns: int, positions: np.ndarray, names: tuple[str, ...]) -> bytes:
-    return _dumps({"stamp_ns": int(stamp_ns), "names": list(names),
-                   "positions": np.asarray(positions, dtype=np.float64).reshape(-1).tolist()})
+    pos = np.asarray(positions, dtype=np.float64).reshape(-1)
+    if not np.all(np.isfinite(pos)):
+        raise ValueError(f"{schema.TOPIC_JOINTS} at {stamp_ns}: non-finite joint positions {pos.tolist()}")
+    return _dumps({"stamp_ns": int(stamp_ns), "names": list(names), "positions": pos.tolist()})
 
 
 def gripper_to_json(stamp_ns: int, width: float, closed: bool) -> bytes:
+    if not math.isfinite(float(width)):
+        raise ValueError(f"{schema.TOPIC_GRIPPER} at {stamp_ns}: non-finite gripper width {width}")
     return _dumps({"stamp_ns": int(stamp_ns), "width": float(width), "closed": bool(closed)})
 
 

@@ -199,21 +199,23 @@ class EpisodeWriter:
         t = frame.stamp_ns if log_time_ns is None else int(log_time_ns)
         fid = schema.frame_camera(frame.camera)
         color = mm.encode_color(frame.rgb, frame.stamp_ns, fid, self.options.color_format,
-                                self.options.jpeg_quality)
-        self._add(schema.topic_color(frame.camera), t, color.SerializeToString())
-        self._add(schema.topic_depth(frame.camera), t,
-                  mm.encode_depth(frame.depth_m, frame.stamp_ns, fid).SerializeToString())
+                                self.options.jpeg_quality).SerializeToString()
+        depth = mm.encode_depth(frame.depth_m, frame.stamp_ns, fid).SerializeToString()
+        # Encode everything before adding anything: a bad input never leaves half a frame.
+        self._add(schema.topic_color(frame.camera), t, color)
+        self._add(schema.topic_depth(frame.camera), t, depth)
         self._maybe_flush()
 
     def write_robot_state(self, state: RobotState) -> None:
         """/robot/ee_pose, /robot/joints, /robot/gripper and /tf world->ee, all at ``state.stamp_ns``."""
         t = int(state.stamp_ns)
-        self._add(schema.TOPIC_EE_POSE, t,
-                  mm.pose_in_frame(state.ee_pose, t, schema.FRAME_WORLD).SerializeToString())
-        self._add(schema.TOPIC_JOINTS, t, mm.joints_to_json(t, state.joint_positions, state.joint_names))
-        self._add(schema.TOPIC_GRIPPER, t, mm.gripper_to_json(t, state.gripper_width, state.gripper_closed))
         tf = mm.pose_to_frame_transform(state.ee_pose, t, schema.FRAME_WORLD, schema.FRAME_EE)
-        self._add(schema.TOPIC_TF, t, mm.PbFrameTransforms(transforms=[tf]).SerializeToString())
+        msgs = ((schema.TOPIC_EE_POSE, mm.pose_in_frame(state.ee_pose, t, schema.FRAME_WORLD).SerializeToString()),
+                (schema.TOPIC_JOINTS, mm.joints_to_json(t, state.joint_positions, state.joint_names)),
+                (schema.TOPIC_GRIPPER, mm.gripper_to_json(t, state.gripper_width, state.gripper_closed)),
+                (schema.TOPIC_TF, mm.PbFrameTransforms(transforms=[tf]).SerializeToString()))
+        for topic, data in msgs:  # all encoded first: a bad state is rejected whole
+            self._add(topic, t, data)
         self._maybe_flush()
 
     def write_waypoint(self, mark: WaypointMark) -> None:

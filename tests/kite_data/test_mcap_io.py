@@ -179,6 +179,10 @@ def test_writer_rejects_inconsistent_inputs(tmp_path):
         EpisodeWriter(tmp_path / "b.mcap", make_meta(extra={"seed": "1"}), calibrations(), start_ns=T0)
     assert not list(tmp_path.iterdir())  # nothing created for a rejected episode
     with EpisodeWriter(tmp_path / "c.mcap", make_meta(), calibrations(), start_ns=T0) as w:
+        bad = make_state(0, T0)
+        with pytest.raises(ValueError, match="/robot/joints at 1000000000: non-finite"):
+            w.write_robot_state(type(bad)(T0, np.full(9, np.nan), bad.ee_pose, 0.04, False))
+        assert w.messages_written == len(CAMERAS) + 1  # calibrations + /tf only: nothing of the bad state
         with pytest.raises(ValueError, match="frame is 40x30"):
             w.write_frame(make_frame("front", 0, T0, w=40, h=30))
         with pytest.raises(ValueError, match="unknown camera 'top'"):
