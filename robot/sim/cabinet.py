@@ -7,7 +7,7 @@ on the table, yaw 0) the front faces the Panda at the world origin and the three
 handles are 0.12-0.35 m above the robot base, about 0.47 m in front of it.
 
 Links: ``carcass`` (root: plinth, sides, back, dividers, top), ``drawer_<name>`` (floor,
-walls, front panel; prismatic joint ``drawer_<name>_joint``, 0..``max_open``, damping 8)
+walls, front panel; prismatic joint ``drawer_<name>_joint``, 0..``max_open``, damping ``DRAWER_DAMPING``)
 and ``handle_<name>`` (a 12 cm x 14 mm x 14 mm bar standing 4 cm off the front on two
 posts, fixed to its drawer). At q = 0 every link frame coincides with the base frame, so
 ``handle_center`` and ``interior`` are in the base frame with the drawers closed; add
@@ -32,6 +32,7 @@ from robot.sim.urdf_text import Joint, Link, Prim, urdf_text
 
 RECOMMENDED_POSITION = (0.68, 0.0, 0.625)  # base position on the table (top at z 0.625)
 RECOMMENDED_YAW = 0.0
+DRAWER_DAMPING = 30.0  # N s/m: a 20 N pull opens at ~0.6 m/s, so contents ride along
 DRAWER_FRICTION_FORCE = 2.0  # N, the velocity-motor force that stands in for slide friction
 DRAWERS = ("top", "middle", "bottom")
 
@@ -116,7 +117,7 @@ def make_cabinet(rng: np.random.Generator | None = None) -> CabinetSpec:
             handle.append(bx((post_len, 0.012, 0.012), (x0 - fp - post_len / 2, sy * 0.05, zc)))
         links.append(Link(hname, tuple(handle), 0.05, handle_c))
         joints.append(Joint(jname, "carcass", dname, "prismatic", axis=(-1.0, 0.0, 0.0), lower=0.0, upper=0.25,
-                            damping=8.0, effort=100.0, velocity=1.0))
+                            damping=DRAWER_DAMPING, effort=100.0, velocity=1.0))
         joints.append(Joint(f"{hname}_joint", dname, hname))
         spec["joint_names"][name] = jname
         spec["drawer_link_names"][name] = dname

@@ -138,7 +138,7 @@ def stuffed_animal(rng: np.random.Generator) -> tuple[str, list[Link], list[Part
     rh, rt = rng.uniform(0.027, 0.031), rng.uniform(0.009, 0.011)
     color = _pick(rng, ("grey", "brown", "pink", "blue"))
     c = rgba(color, rng)
-    xh, zh = lb / 2 + 0.3 * rh, hb + 0.7 * rh  # head overhangs the belly so the rear finger clears it
+    xh, zh = lb / 2 + 0.4 * rh, hb + 0.7 * rh  # head overhangs the belly so the rear finger clears it
     belly = Link("belly", (box((lb, wb, hb), (0.0, 0.0, hb / 2)),), 0.08, c)
     head = Link("head", (Prim("sphere", (rh,), (xh, 0.0, zh)),), 0.04, c)
     ear_z0, ear_z1 = zh - 0.015, zh + rh
@@ -149,7 +149,7 @@ def stuffed_animal(rng: np.random.Generator) -> tuple[str, list[Link], list[Part
     trunk = Link("trunk", tuple(cyl_lying(rt, t_len, xh + t_len / 2, 0.0)) + (
         cyl_up(0.007, zh - rh * 0.5, xh + 0.012, 0.0, rt),), 0.015, c)
     tail = Link("tail", tuple(cyl_lying(0.01, 0.04, -lb / 2 - 0.018, 0.0)), 0.005, c)
-    legs = Link("legs", tuple(box((0.024, 0.022, 0.024), (sx * 0.38 * lb, sy * (wb / 2 + 0.01), 0.012))
+    legs = Link("legs", tuple(box((0.024, 0.022, 0.024), (sx * 0.42 * lb, sy * (wb / 2 + 0.01), 0.012))
                               for sx in (1, -1) for sy in (1, -1)), 0.02, c)
     parts = [
         _part("head", "head", (xh, 0.0, grasp_z(zh + rh)), 0.0, 2 * rh),
@@ -157,7 +157,7 @@ def stuffed_animal(rng: np.random.Generator) -> tuple[str, list[Link], list[Part
         _part("trunk", "trunk", (xh + t_len - 0.02, 0.0, grasp_z(2 * rt)), HALF_PI, 2 * rt,
               ("nose", "elephant trunk", "snout")),
         _part("tail", "tail", (-lb / 2 - 0.018, 0.0, grasp_z(0.02)), HALF_PI, 0.02),
-        _part("belly", "belly", (0.0, 0.0, grasp_z(hb)), HALF_PI, wb, ("tummy", "body", "stomach")),
+        _part("belly", "belly", (-0.1 * lb, 0.0, grasp_z(hb)), HALF_PI, wb, ("tummy", "body", "stomach")),
     ]
     return color, [belly, head, ears, trunk, tail, legs], parts
 
@@ -230,11 +230,11 @@ def scissors_links(rng: np.random.Generator, color: RGBA, h: float | None = None
         aliases = (size_alias, "larger hole") if r == r_big else (size_alias,)
         parts.append(_part(pname, pname.replace(" ", "_"), (cx, side * o, grasp_z(h)), 0.0, 2 * r, aliases))
     links.append(Link("joint", (cyl_up(0.009, h + 0.003, 0.0, 0.0, 0.0),), 0.01, metal))
-    links.append(Link("blade", (box((lb * 0.6, 0.018, h * 0.6), (lb * 0.3, 0.0, h * 0.3)),
-                                box((lb * 0.45, 0.01, h * 0.6), (lb * 0.78, 0.0, h * 0.3))), 0.03, metal))
+    links.append(Link("blade", (box((lb * 0.6, 0.018, h * 0.9), (lb * 0.3, 0.0, h * 0.45)),
+                                box((lb * 0.45, 0.01, h * 0.9), (lb * 0.78, 0.0, h * 0.45))), 0.03, metal))
     parts += [
         _part("joint", "joint", (0.0, 0.0, grasp_z(h + 0.003)), HALF_PI, 0.018, ("pivot", "screw", "center")),
-        _part("blade", "blade", (lb * 0.35, 0.0, grasp_z(h * 0.6)), HALF_PI, 0.018, ("blades", "tip")),
+        _part("blade", "blade", (lb * 0.35, 0.0, grasp_z(h * 0.9)), HALF_PI, 0.018, ("blades", "tip")),
     ]
     return links, parts
 
@@ -249,12 +249,12 @@ def marker(rng: np.random.Generator) -> tuple[str, list[Link], list[PartSpec]]:
     r, lc, ll, le = rng.uniform(0.009, 0.012), rng.uniform(0.035, 0.045), rng.uniform(0.06, 0.08), rng.uniform(0.025, 0.035)
     color = _pick(rng, ("black", "blue", "red", "green", "purple"))
     c, rc = rgba(color, rng), r + 0.0015
-    end = Link("end", tuple(cyl_lying(r, le, le / 2, 0.0)), 0.005, c)
+    end = Link("end", tuple(cyl_lying(r, le, le / 2, 0.0)), 0.012, c)
     label_prims = cyl_lying(r, ll, le + ll / 2, 0.0, rgba_=rgba("white"))
     label_prims.append(Prim("cylinder", (r + 0.0004, ll * 0.5), (le + ll / 2, 0.0, r), (0.0, HALF_PI, 0.0), c,
                             collide=False))
-    label = Link("label", tuple(label_prims), 0.012, rgba("white"))
-    cap = Link("cap", tuple(cyl_lying(rc, lc, le + ll + lc / 2 - 0.003, 0.0)), 0.005, c)
+    label = Link("label", tuple(label_prims), 0.03, rgba("white"))
+    cap = Link("cap", tuple(cyl_lying(rc, lc, le + ll + lc / 2 - 0.003, 0.0)), 0.012, c)
     parts = [
         _part("cap", "cap", (le + ll + lc / 2, 0.0, grasp_z(2 * rc)), HALF_PI, 2 * rc, ("lid", "top")),
         _part("label", "label", (le + ll / 2, 0.0, grasp_z(2 * r)), HALF_PI, 2 * r, ("center", "middle", "barrel")),
