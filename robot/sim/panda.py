@@ -275,8 +275,8 @@ class SimPanda:
                     if cost < best_cost:
                         best, best_cost = q, cost
                     break
-            if best is not None and cand is poses[0] and best_cost < 0.5:
-                break  # a near solution without flipping: good enough
+                if best_cost < 0.5:
+                    return best  # near the seed: no farther branch can be better by much
         return best
 
     # -- motion ------------------------------------------------------------------------------
@@ -336,7 +336,8 @@ class SimPanda:
             self.move_joints(q_goal)
         else:
             # The line's end must be solvable; otherwise try the other symmetric twin.
-            if self.solve_ik_robust(target, q0, allow_flip=False) is None:
+            if (self.solve_ik(target, q0) is None
+                    and self.solve_ik_robust(target, q0, allow_flip=False) is None):
                 other = Pose(pose.position, flip_about_approach(orn))
                 if self.solve_ik_robust(other, q0, allow_flip=False) is None:
                     log.warning("move_to: target unreachable %s", pose)
