@@ -56,11 +56,12 @@ class AnnotatorApp:
 
     def __init__(self, episodes_dir: str | Path, labels_path: str | Path, images_dir: str | Path | None = None,
                  host: str = "127.0.0.1", port: int = 8080, *, labeler: str = "", mask_radius_px: float = 10.0,
-                 n_points: int = 8000, progress: bool = False):
+                 n_points: int = 8000, prefetch: bool = True, progress: bool = False):
         self.episodes_dir = Path(episodes_dir).resolve()
         self.images_dir = None if images_dir is None else Path(images_dir).resolve()
         self.host, self.port = host, int(port)
         self.labeler, self.mask_radius_px, self.n_points = labeler, float(mask_radius_px), int(n_points)
+        self.prefetch_enabled = prefetch  # decode the next items in the background while labeling
         scan = scan_items(self.episodes_dir, self.images_dir, progress=progress)
         self.unreadable = scan.unreadable
         self.store = LabelStore(labels_path)
@@ -164,6 +165,8 @@ class AnnotatorApp:
         return v
 
     def prefetch(self, item_ids) -> None:
+        if not self.prefetch_enabled:
+            return
         for i in item_ids:
             with self._views_lock:
                 if i in self._views or i in self._loading:
@@ -188,7 +191,14 @@ class AnnotatorApp:
             ui.show_progress()
 
     def problems_markdown(self) -> str:
-        lines = [f"- unreadable: `{u.path}` ({u.reason[:160]})" for u in self.unreadable]
+        roots = [str(r) for r in (self.episodes_dir, self.images_dir) if r is not None]
+
+        def short(reason: str) -> str:  # the GUI names files relative to their directory
+            for r in roots:
+                reason = reason.replace(r + "/", "")
+            return reason[:200]
+
+        lines = [f"- unreadable: `{u.path}` ({short(u.reason)})" for u in self.unreadable]
         lines += [f"- changed since queued: `{c.image_path}`" for c in self.changed_images]
         lines += [f"- no file any more (moved/deleted): `{r.episode_file or r.image_path}`"
                   for _, r in self.orphans]

@@ -31,14 +31,16 @@ TABLE_Z = 0.625
 CAM_Z = 1.45
 
 
-def camera_calibrations() -> list[CameraCalibration]:
-    """A grounding camera looking straight down at the table and a tilted side camera."""
+def camera_calibrations(w: int = W, h: int = H) -> list[CameraCalibration]:
+    """A grounding camera looking straight down at the table and a tilted side camera
+    (focal length scales with the width, so the view is the same at any resolution)."""
+    f = 150.0 * w / W
     down = np.array([[0.0, -1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
-    front = CameraCalibration("front", CameraIntrinsics(W, H, 150.0, 150.0, W / 2 - 0.5, H / 2 - 0.5),
+    front = CameraCalibration("front", CameraIntrinsics(w, h, f, f, w / 2 - 0.5, h / 2 - 0.5),
                               Pose(np.array([0.55, 0.0, CAM_Z]), matrix_to_quat(down)))
     a = 0.35  # side camera: the same view rotated about the camera x axis
     rx = np.array([[1, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])
-    side = CameraCalibration("side", CameraIntrinsics(W, H, 150.0, 150.0, W / 2 - 0.5, H / 2 - 0.5),
+    side = CameraCalibration("side", CameraIntrinsics(w, h, f, f, w / 2 - 0.5, h / 2 - 0.5),
                              Pose(np.array([0.55, -0.3, CAM_Z - 0.05]), matrix_to_quat(down @ rx)))
     return [front, side]
 
@@ -51,7 +53,8 @@ class EpisodeInfo:
     targets: tuple[tuple[float, float], ...]  # per step: where the waypoint projects (u, v)
 
 
-def _frame(calib: CameraCalibration, stamp_ns: int, block_uv: tuple[int, int], colour, seed: int) -> RGBDFrame:
+def _frame(calib: CameraCalibration, stamp_ns: int, block_uv: tuple[int, int], colour, seed: int,
+           k: float = 1.0) -> RGBDFrame:
     rng = np.random.default_rng(seed)
     intr = calib.intrinsics
     jj, ii = np.meshgrid(np.arange(intr.width), np.arange(intr.height))
@@ -62,17 +65,20 @@ def _frame(calib: CameraCalibration, stamp_ns: int, block_uv: tuple[int, int], c
     dz = (rays @ R.T)[:, 2]
     t = (TABLE_Z - calib.T_world_camera.position[2]) / dz
     depth = (t * rays[:, 2]).reshape(intr.height, intr.width).astype(np.float32)
-    u, v = block_uv
-    cv2.rectangle(rgb, (u - 12, v - 9), (u + 12, v + 9), colour, -1)
-    depth[v - 9:v + 10, u - 12:u + 13] -= 0.05
-    cv2.circle(rgb, (int(rng.integers(20, 140)), int(rng.integers(15, 105))), 8, (30, 60, 200), -1)
+    u, v = int(block_uv[0] * k), int(block_uv[1] * k)
+    bw, bh = int(12 * k), int(9 * k)
+    cv2.rectangle(rgb, (u - bw, v - bh), (u + bw, v + bh), colour, -1)
+    depth[v - bh:v + bh + 1, u - bw:u + bw + 1] -= 0.05
+    cv2.circle(rgb, (int(rng.integers(20, 140) * k), int(rng.integers(15, 105) * k)), int(8 * k), (30, 60, 200), -1)
     return RGBDFrame(calib.name, stamp_ns, rgb, depth)
 
 
-def make_episode(path: Path, seed: int = 0) -> EpisodeInfo:
-    """A pick-and-place episode: step 0 picks the block, step 1 places it at another spot."""
+def make_episode(path: Path, seed: int = 0, width: int = W) -> EpisodeInfo:
+    """A pick-and-place episode: step 0 picks the block, step 1 places it at another spot.
+    width: image width (height = 3/4 of it); scene layout is resolution independent."""
     rng = np.random.default_rng(seed)
-    calibs = camera_calibrations()
+    k = width / W
+    calibs = camera_calibrations(width, int(round(H * k)))
     front = calibs[0]
     block = (int(rng.integers(40, 70)), int(rng.integers(30, 50)))
     goal = (int(rng.integers(100, 130)), int(rng.integers(60, 90)))
@@ -88,10 +94,11 @@ def make_episode(path: Path, seed: int = 0) -> EpisodeInfo:
         w.write_instruction(Instruction(T0, instruction, ("pick", "place"), "pick_place"))
         for t, b in frames_at.items():
             for c in calibs:
-                w.write_frame(_frame(c, t, b, colour, seed), log_time_ns=t)
+                w.write_frame(_frame(c, t, b, colour, seed, k), log_time_ns=t)
         targets = []
         for step, ((u, v), skill, z) in enumerate(((block, "pick", CAM_Z - TABLE_Z - 0.05 + 0.01),
                                                     (goal, "place", CAM_Z - TABLE_Z - 0.10))):
+            u, v = int(u * k), int(v * k)
             p = front.T_world_camera.transform_points(deproject(np.array([[u, v]], float), np.array([z]),
                                                                 front.intrinsics))[0]
             w.write_waypoint(WaypointMark(index=step, step=step, skill=skill, stamp_ns=obs[step] + DT, pose=Pose(
@@ -102,10 +109,11 @@ def make_episode(path: Path, seed: int = 0) -> EpisodeInfo:
     return EpisodeInfo(path, meta.episode_id, instruction, tuple(targets))
 
 
-def make_image(path: Path, seed: int) -> Path:
+def make_image(path: Path, seed: int, width: int = W) -> Path:
     rng = np.random.default_rng(100 + seed)
-    img = np.full((H, W, 3), 200, np.uint8)
-    cv2.circle(img, (int(rng.integers(30, 130)), int(rng.integers(30, 90))), 15, (0, 200, 255), -1)
+    k = width / W
+    img = np.full((int(round(H * k)), width, 3), 200, np.uint8)
+    cv2.circle(img, (int(rng.integers(30, 130) * k), int(rng.integers(30, 90) * k)), int(15 * k), (0, 200, 255), -1)
     path.parent.mkdir(parents=True, exist_ok=True)
     cv2.imwrite(str(path), img)
     return path
@@ -120,13 +128,14 @@ class Workspace:
     images: list[Path]
 
 
-def make_workspace(root: Path, n_episodes: int = 2, n_images: int = 2, corrupt: bool = True) -> Workspace:
+def make_workspace(root: Path, n_episodes: int = 2, n_images: int = 2, corrupt: bool = True,
+                   width: int = W) -> Workspace:
     ep_dir, img_dir = root / "episodes", root / "images"
     ep_dir.mkdir(parents=True)
-    eps = [make_episode(ep_dir / f"episode_{i:03d}.mcap", seed=i) for i in range(n_episodes)]
+    eps = [make_episode(ep_dir / f"episode_{i:03d}.mcap", seed=i, width=width) for i in range(n_episodes)]
     if corrupt:
         (ep_dir / "zz_corrupt.mcap").write_bytes(b"\x89MCAP0\r\n" + b"garbage" * 50)
-    imgs = [make_image(img_dir / f"extra_{i}.png", i) for i in range(n_images)]
+    imgs = [make_image(img_dir / f"extra_{i}.png", i, width) for i in range(n_images)]
     return Workspace(ep_dir, img_dir, root / "labels.sqlite", eps, imgs)
 
 
