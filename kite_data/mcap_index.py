@@ -55,9 +55,13 @@ class McapIndex:
         self.path = Path(path)
         self._f: BinaryIO = open(self.path, "rb")
         try:
-            if self._f.read(MAGIC_SIZE) != MCAP0_MAGIC:
-                raise McapIndexError(f"{self.path}: not an MCAP file (bad magic bytes)")
             self.size = self.path.stat().st_size
+            magic = self._f.read(MAGIC_SIZE)
+            if len(magic) < MAGIC_SIZE and MCAP0_MAGIC.startswith(magic):
+                raise McapIndexError(f"{self.path}: not an MCAP file ({self.size} bytes: "
+                                     "empty or cut before the end of the magic bytes)")
+            if magic != MCAP0_MAGIC:
+                raise McapIndexError(f"{self.path}: not an MCAP file (bad magic bytes {magic[:8]!r})")
             self.schemas: dict[int, Schema] = {}
             self.channels: dict[int, Channel] = {}
             self.chunks: list[ChunkRef] = []

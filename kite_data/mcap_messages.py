@@ -110,11 +110,11 @@ def _dumps(obj: dict) -> bytes:
 
 def quantize_depth_mm(depth_m: np.ndarray) -> np.ndarray:
     """(H, W) float metres -> (H, W) uint16 mm: round, non-finite/<=0 -> 0, clip to 65535."""
-    d = np.asarray(depth_m, dtype=np.float32)
-    with np.errstate(invalid="ignore"):
-        mm = np.rint(d * 1000.0)
-        mm = np.where(np.isfinite(mm) & (mm > 0), mm, 0.0)
-    return np.minimum(mm, 65535.0).astype(np.uint16)
+    mm = np.multiply(np.asarray(depth_m, dtype=np.float32), np.float32(1000.0), dtype=np.float32)
+    np.rint(mm, out=mm)
+    mm[~(mm < np.inf)] = 0.0  # NaN and +inf; in place, this runs per frame in the capture loop
+    np.clip(mm, 0.0, 65535.0, out=mm)  # negatives and -inf -> 0
+    return mm.astype(np.uint16)
 
 
 def depth_mm_to_m(mm: np.ndarray) -> np.ndarray:

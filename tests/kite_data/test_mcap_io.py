@@ -13,6 +13,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
@@ -92,6 +95,16 @@ def test_jpeg_color_within_psnr_and_depth_still_lossless(tmp_path):
             assert f.rgb.shape == want.rgb.shape and f.rgb.dtype == np.uint8
             assert psnr(f.rgb, want.rgb) > 32.0
             np.testing.assert_array_equal(f.depth_m, mm.quantize_depth_mm(want.depth_m) * np.float32(1e-3))
+
+
+@given(arrays(np.float32, (4, 5), elements=st.floats(-1.0, 80.0, width=32) | st.sampled_from(
+    [np.nan, np.inf, -np.inf, 0.0])))
+def test_depth_quantisation_property(d):
+    q = mm.quantize_depth_mm(d)
+    assert q.dtype == np.uint16 and q.shape == d.shape
+    ok = np.isfinite(d) & (d > 0) & (d < 65.5)
+    assert np.all(np.abs(q[ok] * 1e-3 - d[ok].astype(np.float64)) <= 0.0005 + 1e-5)
+    assert np.all(q[~np.isfinite(d) | (d <= 0)] == 0) and np.all(q[np.isfinite(d) & (d >= 65.6)] == 65535)
 
 
 def test_depth_quantisation_rules():
@@ -266,6 +279,9 @@ def test_truncated_file(tmp_path):
         assert not r.complete and any("truncated record" in w for w in r.warnings)
         n = len(r.frame_times("front"))
         assert 0 < n < 6 and len(list(r.frames("front"))) == n
+    cut.write_bytes(src[:5])
+    with pytest.raises(EpisodeReadError, match=r"cut\.mcap: not an MCAP file \(5 bytes: empty or cut"):
+        EpisodeReader(cut)
     cut.write_bytes(src[:40])  # only the header: nothing to salvage
     with pytest.raises(EpisodeReadError, match=r"cut\.mcap.*no 'kite.episode' metadata"):
         EpisodeReader(cut)
