@@ -8,7 +8,9 @@ decompress the chunks that can hold matching messages (:mod:`kite_data.mcap_inde
 A file without a usable footer/summary (a killed recorder's ``<path>.part``, a cut copy) is
 salvaged up to its last complete chunk: ``complete`` is False and ``warnings`` (also logged)
 says what was dropped. Everything else that is wrong raises :class:`EpisodeReadError`, whose
-message names the file, the topic or field, and the bad value.
+message names the file, the topic or field, and the bad value: at open for the metadata,
+calibrations, extrinsics, waypoints, instruction and the first frame of each camera; when
+iteration reaches it for later frames and robot states (e.g. a NaN ``/robot/ee_pose``).
 
 Time ranges are ``[start_ns, end_ns)`` in log time. Frames come back with ``stamp_ns`` = their
 log time (the observation stamp the recorder used; ``WaypointMark.observation_ns`` refers to it).

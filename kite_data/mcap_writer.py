@@ -66,7 +66,12 @@ _COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none"
 class WriterOptions:
     """color_format: "jpeg" (CompressedImage, ``jpeg_quality``) or "raw" (RawImage rgb8, lossless).
     chunk_size bytes (uncompressed) before a chunk closes; flush_interval_s of wall time between
-    flushes (0 = flush after every write)."""
+    flushes (0 = flush after every write).
+
+    compression: zstd (default) spends about half the writer's CPU compressing depth; when the
+    recording core is saturated, lz4 writes ~1.5-2x faster for ~1.6x larger files (figures:
+    ``bench/bench_record.py``). Raw colour at 640x480 x 3 cameras x 30 Hz does not keep up on one
+    core; use it for low-rate sim streams or lossless needs."""
 
     color_format: Literal["jpeg", "raw"] = "jpeg"
     jpeg_quality: int = 90
