@@ -317,63 +317,79 @@ class SimPanda:
     def move_to(self, pose: Pose, *, speed: float = 0.15, linear: bool = True) -> bool:
         """Move the EE to ``pose`` (or its symmetric twin ``pose·Rz(π)``); blocking.
 
-        linear: straight Cartesian line at ``speed`` m/s (orientation slerped at most
-        ``max_ang_speed`` rad/s); else a joint-space move to an IK goal. Returns whether the
-        EE ended within 5 mm / 3° of the target.
+        linear: straight Cartesian line at mean ``speed`` m/s (orientation slerped at most
+        ``max_ang_speed`` rad/s), planned on the IK shadow first; the twin nearer the current
+        orientation is tried first, then the other, and if neither line stays inside the
+        joint limits the move falls back to joint space (logged). Else (``linear=False``) a
+        joint-space move to the IK goal nearest the current joints. Returns whether the EE
+        ended within 5 mm / 3° of the target.
         """
         start = self.ee_pose()
         q0 = self.q()
-        orn = pose.quat_xyzw
-        flipped = flip_about_approach(orn)
-        if quat_angle(start.quat_xyzw, flipped) < quat_angle(start.quat_xyzw, orn):
-            orn = flipped
-        target = Pose(pose.position, orn)
-        if not linear:
+        twins = [pose.quat_xyzw, flip_about_approach(pose.quat_xyzw)]
+        twins.sort(key=lambda o: quat_angle(start.quat_xyzw, o))
+        target = Pose(pose.position, twins[0])
+        plan = None
+        if linear:
+            for orn in twins:
+                target = Pose(pose.position, orn)
+                plan = self._plan_line(start, target, speed, q0)
+                if plan is not None:
+                    break
+            if plan is None:
+                log.info("move_to: no Cartesian line to %s inside the joint limits; "
+                         "moving in joint space", np.round(pose.position, 3))
+        if plan is not None:
+            self._run_plan(plan)
+            self._settle(target.position, target.quat_xyzw)
+        else:
             q_goal = self.solve_ik_robust(target, q0)
             if q_goal is None:
-                log.warning("move_to: no IK solution for %s", target)
+                log.warning("move_to: no IK solution for %s", pose)
                 return False
             self.move_joints(q_goal)
-        else:
-            # The line's end must be solvable; otherwise try the other symmetric twin.
-            if (self.solve_ik(target, q0) is None
-                    and self.solve_ik_robust(target, q0, allow_flip=False) is None):
-                other = Pose(pose.position, flip_about_approach(orn))
-                if self.solve_ik_robust(other, q0, allow_flip=False) is None:
-                    log.warning("move_to: target unreachable %s", pose)
-                    return False
-                target = other
-            self._linear(start, target, speed)
+            target = self.fk(q_goal)
         dp, da = self._reached(target.position, target.quat_xyzw)
         ok = dp < self.POS_TOL and da < self.ANG_TOL
         if not ok:
             log.info("move_to missed target by %.1f mm / %.1f deg", dp * 1e3, math.degrees(da))
         return ok
 
-    def _linear(self, start: Pose, target: Pose, speed: float) -> None:
+    def _plan_line(self, start: Pose, target: Pose, speed: float,
+                   q0: np.ndarray) -> list[tuple[int, np.ndarray]] | None:
+        """[(step index, arm joints)] along the line, IK every ``ik_every`` steps, each solve
+        seeded by the previous one; None if the line leaves the limits or the IK branch."""
         dist = float(np.linalg.norm(target.position - start.position))
         ang = quat_angle(start.quat_xyzw, target.quat_xyzw)
-        # `speed` is the mean speed; quintic timing peaks at 1.875x it.
         duration = max(dist / max(speed, 1e-3), ang / self.max_ang_speed, 0.1)
         n = int(math.ceil(duration / self.world.timestep))
-        q = self.q()
+        q = q0
+        plan = []
         for k in range(1, n + 1):
-            if k % self.ik_every == 0 or k == n:
-                s = _smoothstep(k / n)
-                pos = start.position + s * (target.position - start.position)
-                orn = slerp(start.quat_xyzw, target.quat_xyzw, s)
-                sol = self.solve_ik(Pose(pos, orn), q, tol=0.02)
-                if sol is not None and float(np.max(np.abs(sol - q))) > 0.35:
-                    # A jump this big in 1/60 s is a branch switch (or a 2π wrap), not motion:
-                    # follow the current branch with the limit-respecting solver instead.
-                    sol = self._dls(pos, orn, q, iters=30)
-                    if not self._within(sol, pos, orn, 0.02):
-                        sol = None
-                if sol is not None:
-                    q = sol
-                    self._command_arm(q)
-            self.world.step(1)
-        self._settle(target.position, target.quat_xyzw)
+            if k % self.ik_every and k != n:
+                continue
+            s = _smoothstep(k / n)
+            pos = start.position + s * (target.position - start.position)
+            orn = slerp(start.quat_xyzw, target.quat_xyzw, s)
+            sol = self.solve_ik(Pose(pos, orn), q, tol=0.002)
+            if sol is not None and float(np.max(np.abs(sol - q))) > 0.35:
+                # A jump this big in 1/60 s is a branch switch (or a 2π wrap), not motion:
+                # follow the current branch with the limit-respecting solver instead.
+                sol = self._dls(pos, orn, q, iters=30)
+                if not self._within(sol, pos, orn, 0.002):
+                    sol = None
+            if sol is None:
+                return None
+            q = sol
+            plan.append((k, q))
+        return plan
+
+    def _run_plan(self, plan: list[tuple[int, np.ndarray]]) -> None:
+        k_prev = 0
+        for k, q in plan:
+            self._command_arm(q)
+            self.world.step(k - k_prev)
+            k_prev = k
 
     def move_joints(self, q: np.ndarray, *, duration: float | None = None) -> bool:
         """Joint-space move with min-jerk timing; returns whether joints ended within 0.01 rad."""

@@ -92,12 +92,18 @@ def test_move_to_tracks_lines_and_joint_space_reorientation(tiny_world):
     robot = SimPanda(tiny_world)
     states: list[RobotState] = []
     robot.set_tick_callback(states.append)
-    targets = [top_down_grasp_pose((0.5, 0.1, 0.85), 0.4),
-               top_down_grasp_pose((0.4, -0.2, 0.75), -0.3)]
-    for t in targets:
+    rng = np.random.default_rng(0)  # seed 0 includes a yaw change past the q7 limit (twin used)
+    for _ in range(6):
+        a = robot.state().ee_pose.position
+        t = top_down_grasp_pose([rng.uniform(0.35, 0.65), rng.uniform(-0.3, 0.3),
+                                 rng.uniform(0.7, 1.0)], rng.uniform(-1.5, 1.5))
+        n0 = len(states)
         assert robot.move_to(t)
-        ee = robot.state().ee_pose
-        assert np.linalg.norm(ee.position - t.position) < 0.003
+        assert np.linalg.norm(robot.state().ee_pose.position - t.position) < 1e-3
+        path = np.array([s.ee_pose.position for s in states[n0:]])
+        d = t.position - a
+        s_ = np.clip((path - a) @ d / (d @ d), 0, 1)
+        assert np.max(np.linalg.norm(path - (a + s_[:, None] * d), axis=1)) < 2e-3  # straight
     # Top-down -> horizontal drawer grasp needs the joint-space path.
     horiz = horizontal_grasp_pose((0.5, 0.2, 0.8), (0.0, 1.0))
     assert robot.move_to(horiz, linear=False)
