@@ -86,7 +86,7 @@ def lego_brick(rng: np.random.Generator) -> ObjectSpec:
 
 def bowl(rng: np.random.Generator) -> ObjectSpec:
     color = _pick(rng, ("green", "blue", "red", "white", "yellow", "orange"))
-    r_out, h, t, floor, rim_h = rng.uniform(0.06, 0.075), rng.uniform(0.045, 0.06), 0.006, 0.008, 0.02
+    r_out, h, t, floor, rim_h = rng.uniform(0.06, 0.075), rng.uniform(0.048, 0.06), 0.006, 0.008, 0.015
     c = rgba(color, rng)
     body = Link("body", tuple([cyl_up(r_out - 0.004, floor, 0, 0, 0)] + ring(r_out, t, floor, h - rim_h - floor)),
                 0.12, c)
@@ -94,7 +94,7 @@ def bowl(rng: np.random.Generator) -> ObjectSpec:
     wall_x = r_out - t / 2
     parts = [
         PartSpec("body", "body", (wall_x, 0.0, max(h - 0.03, floor + 0.016)), 0.0, t),
-        PartSpec("rim", "rim", (-wall_x, 0.0, h - 0.008), 0.0, t, aliases=("edge", "lip")),
+        PartSpec("rim", "rim", (-wall_x, 0.0, h - 0.005), 0.0, t, aliases=("edge", "lip")),
     ]
     inner = (r_out - t) * 0.75
     interior = ((-inner, -inner, floor - 0.002), (inner, inner, h + 0.01))
