@@ -178,9 +178,104 @@ def record_episode(config, out_dir: Path, *, templates=None,
 
 def instruction_text(cell, make_instruction, templates) -> str:
     """The episode's instruction, drawn with its own seeded rng (independent of the scene's)."""
+    from robot.instructions import load_templates
+
     t = cell.target
     rng = np.random.default_rng([cell.config.seed, 1])
-    obj = cell.objects[t.object].spec if t.object else None
-    out = make_instruction(cell.config.task, tier=cell.config.tier, rng=rng, templates=templates,
-                           object=obj, part=t.part, drawer=t.drawer, place=t.place)
-    return out.text if hasattr(out, "text") else str(out)
+    spec = cell.objects[t.object].spec if t.object else None
+    place = None
+    if t.place is not None:
+        place = "bowl" if t.place == "bowl" else f"{t.place.split(':', 1)[1]} drawer"
+    return make_instruction(cell.config.task, tier=cell.config.tier, rng=rng,
+                            templates=templates if templates is not None else load_templates(None),
+                            object=spec.name if spec is not None else None, part=t.part,
+                            drawer=t.drawer, place=place,
+                            color=spec.color if spec is not None else None)
+
+
+@dataclass(frozen=True)
+class BatchSummary:
+    """What :func:`record_batch` did. results: recorded episodes (success or not), in seed
+    order; errors: (episode_id, reason) for episodes that could not be recorded at all."""
+
+    results: tuple[EpisodeResult, ...]
+    errors: tuple[tuple[str, str], ...]
+    wall_s: float
+
+    @property
+    def total_bytes(self) -> int:
+        return sum(r.bytes for r in self.results)
+
+    @property
+    def sim_s(self) -> float:
+        return sum(r.sim_s for r in self.results)
+
+    def successes(self) -> dict[str, tuple[int, int]]:
+        """task -> (successes, episodes)."""
+        out: dict[str, tuple[int, int]] = {}
+        for r in self.results:
+            s, n = out.get(r.task, (0, 0))
+            out[r.task] = (s + int(r.success), n + 1)
+        return out
+
+    def lines(self) -> list[str]:
+        """A human-readable closing summary (the CLI prints it)."""
+        rtf = self.sim_s / self.wall_s if self.wall_s > 0 else float("nan")
+        out = [f"episodes: {len(self.results)} recorded, {len(self.errors)} failed to record"]
+        for task, (s, n) in sorted(self.successes().items()):
+            out.append(f"  {task}: {s}/{n} demos successful")
+        dirs = sorted({str(r.path.parent) for r in self.results})
+        out.append(f"files: {len(self.results)} in {', '.join(dirs) or '-'} "
+                   f"({self.total_bytes / 1e6:.1f} MB)")
+        out.append(f"time: {self.wall_s:.1f} s wall, {self.sim_s:.1f} s simulated "
+                   f"(real-time factor {rtf:.2f})")
+        out.extend(f"  error {eid}: {why}" for eid, why in self.errors)
+        return out
+
+
+def _record_one(args) -> tuple[EpisodeResult | None, str, str]:
+    config, out_dir, templates_file, writer_options, stream_rate_hz = args
+    from robot.instructions import load_templates
+
+    eid = episode_id_for(config.task, config.tier, config.seed)
+    try:
+        templates = load_templates(templates_file)
+        return record_episode(config, out_dir, templates=templates, writer_options=writer_options,
+                              stream_rate_hz=stream_rate_hz), eid, ""
+    except Exception as e:  # one bad episode must not end the batch; it is reported
+        log.error("episode %s could not be recorded: %s: %s", eid, type(e).__name__, e,
+                  exc_info=log.isEnabledFor(logging.DEBUG))
+        return None, eid, f"{type(e).__name__}: {e}"
+
+
+def record_batch(configs: Sequence, out_dir: Path, *, templates_file: str | Path | None = None,
+                 writer_options: WriterOptions = WriterOptions(), stream_rate_hz: float = 2.0,
+                 workers: int = 1, progress: bool = True) -> BatchSummary:
+    """Record one episode per :class:`~robot.sim.scene.SceneConfig` into ``out_dir``.
+
+    ``workers > 1`` uses a process pool (spawned processes, each with its own SimWorld, since
+    PyBullet DIRECT is single-threaded). Results keep the order of ``configs``.
+    """
+    from tqdm import tqdm
+
+    t0 = time.perf_counter()
+    jobs = [(c, Path(out_dir), templates_file, writer_options, stream_rate_hz) for c in configs]
+    bar = tqdm(total=len(jobs), desc="kite-record", unit="ep", disable=not progress)
+    outs: list[tuple[EpisodeResult | None, str, str]] = []
+    if workers <= 1:
+        for job in jobs:
+            outs.append(_record_one(job))
+            bar.update()
+    else:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        ctx = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+            for out in pool.map(_record_one, jobs):
+                outs.append(out)
+                bar.update()
+    bar.close()
+    return BatchSummary(results=tuple(r for r, _, _ in outs if r is not None),
+                        errors=tuple((eid, why) for r, eid, why in outs if r is None),
+                        wall_s=time.perf_counter() - t0)

@@ -4,12 +4,12 @@ and three calibrated RGB-D cameras, all sampled from one seed.
 Layout (world frame = PyBullet world, z up, metres; the Panda base stands on the table at
 (0, 0, 0.625) facing +x):
 
-* table top at z = 0.625, spanning x in [-0.30, 1.20], y in [-0.45, 0.55];
+* table top at z = 0.625, spanning x in [-0.30, 1.20], y in [-0.48, 0.52];
 * the cabinet stands on the robot's left (+y) with its drawers opening toward -y, i.e. into
   the workspace in front of the robot, so every handle is reached with a horizontal grasp
   pointing +y and a pulled drawer stays clear of the objects;
-* objects are placed by rejection sampling on circular footprints in
-  x in [0.28, 0.70], y in [-0.42, -0.02] within 0.70 m of the base (the strip a pulled drawer never sweeps);
+* objects are placed by rejection sampling on oriented-rectangle footprints in
+  x in [0.24, 0.74], y in [-0.46, -0.03] within 0.74 m of the base (the strip a pulled drawer never sweeps);
 * camera "front" (the grounding camera) looks from the far end of the table back at the robot,
   so the arm at home is *behind* the objects and the cabinet fronts face the camera; "left" and
   "right" add views for point-cloud fusion.
@@ -38,16 +38,16 @@ from robot.sim.world import SimConfig, SimWorld
 log = logging.getLogger(__name__)
 
 TABLE_TOP_Z = 0.625
-TABLE_POSITION = (0.45, 0.05, 0.0)
+TABLE_POSITION = (0.45, 0.02, 0.0)
 ROBOT_BASE = (0.0, 0.0, TABLE_TOP_Z)
 GROUNDING_CAMERA = "front"
 CAMERA_NAMES = ("front", "left", "right")
 #: Object sampling region (world x/y bounds) and keep-out circle around the robot base.
-OBJECT_REGION = ((0.28, 0.70), (-0.42, -0.02))
-ROBOT_KEEPOUT_M = 0.25
-REACH_M = 0.70  # top-down grasps stay within this xy distance of the robot base
+OBJECT_REGION = ((0.24, 0.74), (-0.46, -0.03))
+ROBOT_KEEPOUT_M = 0.22
+REACH_M = 0.74  # top-down grasps stay within this xy distance of the robot base
 #: Cabinet: centre of its front face, and its yaw jitter.
-CABINET_FRONT_XY = (0.50, 0.30)
+CABINET_FRONT_XY = (0.50, 0.22)
 DRAWER_FRICTION_N = 2.0  # velocity motor force: ~2 N of friction (default motors lock drawers)
 TASKS_WITH_PLACE = ("place", "pick_place")
 _CAMERA_VIEWS = {
@@ -146,6 +146,33 @@ class _ClothSpec:
     unseen: bool = False
 
 
+@dataclass(frozen=True)
+class _Footprint:
+    """An object's table footprint: centre (2,), yaw, half extents (2,) in its own frame."""
+
+    center: np.ndarray
+    yaw: float
+    half: np.ndarray
+
+    def axes(self) -> np.ndarray:
+        c, s = math.cos(self.yaw), math.sin(self.yaw)
+        return np.array([[c, s], [-s, c]])
+
+    def corners(self) -> np.ndarray:
+        ax = self.axes()
+        return np.array([self.center + sx * self.half[0] * ax[0] + sy * self.half[1] * ax[1]
+                         for sx in (-1, 1) for sy in (-1, 1)])
+
+    def overlaps(self, other: "_Footprint") -> bool:
+        """Separating-axis test of two oriented rectangles."""
+        a, b = self.corners(), other.corners()
+        for axis in np.concatenate([self.axes(), other.axes()]):
+            pa, pb = a @ axis, b @ axis
+            if pa.max() < pb.min() or pb.max() < pa.min():
+                return False
+        return True
+
+
 @functools.lru_cache(maxsize=None)
 def _is_container(name: str) -> bool:
     return bool(objects_mod.make_household(name, np.random.default_rng(0)).is_container)
@@ -219,9 +246,7 @@ class Workcell:
             info = self.world.p.getJointInfo(self.cabinet_id, j)
             self._joint_index[info[1].decode()] = j
             self._link_index[info[12].decode()] = j
-        for d, jn in zip(spec.drawers, spec.joint_names):
-            self.world.p.setJointMotorControl2(self.cabinet_id, self._joint_index[jn],
-                                               self.world.p.VELOCITY_CONTROL, force=DRAWER_FRICTION_N)
+        cabinet_mod.release_drawers(self.world.p, self.cabinet_id, spec, force=DRAWER_FRICTION_N)
 
     def _choose_target(self, rng: np.random.Generator) -> TaskTarget:
         task = self.config.task
@@ -262,34 +287,57 @@ class Workcell:
             if not containers:
                 raise ValueError("robot.sim.objects offers no container (bowl) object")
             out.insert(0, (objects_mod.make_household(str(containers[0]), rng), "container"))
-        out.extend((s, "distractor") for s in specs)
-        if cfg.tier > 1:
+        if cfg.tier > 1:  # cloths before the distractors, so clutter scenes always have some
             for _ in range(int(rng.integers(1, 4))):
                 urdf, he, _ = _cloth_urdf(rng)
                 out.append((_ClothSpec("cloth", urdf, he), "clutter"))
+        out.extend((s, "distractor") for s in specs)
         return out
 
-    def _place_objects(self, rng: np.random.Generator) -> None:
+    def _layout(self, rng: np.random.Generator, specs) -> list[tuple[object, str, np.ndarray, float]] | None:
+        """Rejection-sample (spec, role, xy, yaw) on oriented-rectangle footprints (half extents
+        + 7 mm); None when a required object (the target, or the bowl of a bowl task) finds no room."""
         (x0, x1), (y0, y1) = OBJECT_REGION
-        placed: list[tuple[np.ndarray, float]] = []
-        target_key = None
-        for spec, role in self._sample_specs(rng):
-            he = np.asarray(spec.half_extents, dtype=np.float64)
-            radius = float(math.hypot(he[0], he[1])) + 0.015
-            for _ in range(400):
-                xy = np.array([rng.uniform(x0 + radius * 0.5, x1 - radius * 0.5),
-                               rng.uniform(y0 + radius * 0.5, y1 - radius * 0.5)])
-                yaw = float(rng.uniform(-math.pi, math.pi))
+        placed: list[_Footprint] = []
+        out = []
+        for spec, role in specs:
+            he = np.asarray(spec.half_extents, dtype=np.float64)[:2] + 0.007
+            radius = float(np.hypot(*he))
+            for _ in range(300):
+                xy = np.array([rng.uniform(x0, x1), rng.uniform(y0, y1)])
+                fp = _Footprint(xy, float(rng.uniform(-math.pi, math.pi)), he)
+                corners = fp.corners()
+                if not (np.all(corners[:, 0] >= x0) and np.all(corners[:, 0] <= x1)
+                        and np.all(corners[:, 1] >= y0) and np.all(corners[:, 1] <= y1)):
+                    continue
                 if not ROBOT_KEEPOUT_M + radius <= np.linalg.norm(xy) <= REACH_M:
                     continue
-                if all(np.linalg.norm(xy - c) >= radius + r for c, r in placed):
+                if not any(fp.overlaps(o) for o in placed):
                     break
             else:
                 if role == "target" or (role == "container" and self.target.place == "bowl"):
-                    raise RuntimeError(f"seed {self.config.seed}: no room for target {spec.name}")
-                log.info("seed %d: no room for %s, skipped", self.config.seed, spec.name)
+                    return None
+                log.debug("seed %d: no room for %s, skipped", self.config.seed, spec.name)
                 continue
-            placed.append((xy, radius))
+            placed.append(fp)
+            out.append((spec, role, xy, fp.yaw))
+        return out
+
+    def _place_objects(self, rng: np.random.Generator) -> None:
+        specs = self._sample_specs(rng)
+        want = min(2 if self.config.tier == 1 else 6, len(specs))
+        layout = None
+        for _attempt in range(20):  # retry until the tier's minimum count fits; keep the best
+            cand = self._layout(rng, specs)
+            if cand is not None and (layout is None or len(cand) > len(layout)):
+                layout = cand
+            if layout is not None and len(layout) >= want:
+                break
+        if layout is None:
+            raise RuntimeError(f"seed {self.config.seed}: no room for the task's objects "
+                               f"{[s.name for s, r in specs if r in ('target', 'container')]}")
+        target_key = None
+        for spec, role, xy, yaw in layout:
             key = self._unique_key(spec.name)
             body = self.world.load_urdf_text(spec.urdf, (xy[0], xy[1], TABLE_TOP_Z + 0.3),
                                              _yaw_quat(yaw), name=key)
@@ -419,12 +467,12 @@ class Workcell:
         return w.min(axis=0), w.max(axis=0)
 
     def drawer_link_index(self, drawer: str) -> int:
-        i = list(self.cabinet.drawers).index(drawer)
-        return self._link_index[self.cabinet.drawer_link_names[i]]
+        self._drawer_joint_index(drawer)
+        return self._link_index[self.cabinet.drawer_link_names[drawer]]
 
     def handle_link_index(self, drawer: str) -> int:
-        i = list(self.cabinet.drawers).index(drawer)
-        return self._link_index[self.cabinet.handle_link_names[i]]
+        self._drawer_joint_index(drawer)
+        return self._link_index[self.cabinet.handle_link_names[drawer]]
 
     def scene_description(self) -> dict:
         """JSON-able summary: seed, task, target, objects (pose at call time), drawers, cameras."""
@@ -457,7 +505,7 @@ class Workcell:
         drawers = list(self.cabinet.drawers)
         if drawer not in drawers:
             raise ValueError(f"unknown drawer {drawer!r}; drawers: {drawers}")
-        return self._joint_index[self.cabinet.joint_names[drawers.index(drawer)]]
+        return self._joint_index[self.cabinet.joint_names[drawer]]
 
 
 __all__ = ["SceneConfig", "Workcell", "PlacedObject", "TaskTarget", "GROUNDING_CAMERA",
