@@ -1,10 +1,10 @@
 """Building the labeling queue from an episodes directory and an images directory, and loading
 what the app shows for one item.
 
-* Episode items: one per skill step of each ``*.mcap`` episode — the grounding-camera frame of
+* Episode items: one per skill step of each ``*.mcap`` episode directly in the directory — the grounding-camera frame of
   the step's observation, with the step's waypoints projected into it as keypoints (the free
   labels a correction may replace).
-* Image items: each ``*.png`` / ``*.jpg`` / ``*.jpeg`` under the images directory, referenced by
+* Image items: each ``*.png`` / ``*.jpg`` / ``*.jpeg`` under the images directory (recursive), referenced by
   its path relative to that directory plus the sha256 of its bytes.
 
 Only files under the given directories are read: every path is resolved and checked to lie
@@ -90,10 +90,11 @@ def resolve_under(root: Path, rel: str | Path) -> Path:
     return p
 
 
-def _files_under(root: Path, suffixes: Sequence[str], unreadable: list[Unreadable]) -> list[tuple[str, Path]]:
+def _files_under(root: Path, suffixes: Sequence[str], unreadable: list[Unreadable], *,
+                 recursive: bool) -> list[tuple[str, Path]]:
     root_r = root.resolve()
     out = []
-    for p in sorted(root_r.rglob("*")):
+    for p in sorted(root_r.rglob("*") if recursive else root_r.glob("*")):
         if p.suffix.lower() not in suffixes or p.is_dir():
             continue
         rel = p.relative_to(root_r).as_posix()
@@ -151,7 +152,9 @@ def scan_items(episodes_dir: str | Path, images_dir: str | Path | None = None, *
     episodes_dir = Path(episodes_dir)
     if not episodes_dir.is_dir():
         raise NotADirectoryError(f"episodes directory not found: {episodes_dir}")
-    files = _files_under(episodes_dir, (".mcap",), unreadable)
+    # Not recursive, like kite-build-dataset, so every queued episode is one the builder reads.
+    # (Unfinished recordings, *.mcap.part, are not queued: the builder skips them.)
+    files = _files_under(episodes_dir, (".mcap",), unreadable, recursive=False)
     for rel, path in tqdm(files, desc="episodes", unit="file", disable=not progress):
         try:
             items.extend(scan_episode(rel, path))
@@ -162,7 +165,7 @@ def scan_items(episodes_dir: str | Path, images_dir: str | Path | None = None, *
         images_dir = Path(images_dir)
         if not images_dir.is_dir():
             raise NotADirectoryError(f"images directory not found: {images_dir}")
-        for rel, path in _files_under(images_dir, IMAGE_SUFFIXES, unreadable):
+        for rel, path in _files_under(images_dir, IMAGE_SUFFIXES, unreadable, recursive=True):
             try:
                 sha = sha256_file(path)
             except OSError as e:

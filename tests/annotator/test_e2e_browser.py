@@ -135,6 +135,18 @@ def test_two_browsers_label_without_collision(workspace, tmp_path):
             b.keyboard.press("a")
             wait_until(lambda: app.store.statuses()[item_b.item_id] == "labeled", timeout=10)
 
+            # Tab b adds a human (instruction, keypoint) pair on its next item with the hotkeys.
+            wait_until(lambda: ub.item.item_id not in (item_a.item_id, item_b.item_id), timeout=10)
+            item_h, target_h = ub.item, (40.0, 100.0)
+            b.keyboard.press("k")
+            wait_until(lambda: len(app.session.drafts(ub.cid)) == 2, timeout=10)
+            b.mouse.click(*_pixel_xy(b, ub, *target_h))
+            wait_until(lambda: app.session.drafts(ub.cid)[1].u is not None, timeout=10)
+            b.locator(f"xpath={INSTRUCTION_INPUT}").fill("the blue circle")
+            rh = wait_until(lambda: next((r for r in read_labels(workspace.labels)
+                                          if r.item_id == item_h.item_id and r.source == "human"), None), timeout=10)
+            assert np.hypot(rh.u - target_h[0], rh.v - target_h[1]) < 1.0 and rh.instruction == "the blue circle"
+
             ra, rb = _label_of(workspace.labels, item_a.item_id), _label_of(workspace.labels, item_b.item_id)
             assert np.hypot(ra.u - target_drag[0], ra.v - target_drag[1]) < 1.0
             assert ra.instruction == "the block in the top left" and ra.labeler == "e2e"
@@ -145,13 +157,34 @@ def test_two_browsers_label_without_collision(workspace, tmp_path):
     finally:
         app.stop()
     print(f"annotator e2e browser part: {time.monotonic() - t_start:.1f} s")
-    _check_dataset(workspace, tmp_path, item_a, item_b)
+    _check_dataset(workspace, tmp_path, [item_a, item_b], item_h)
 
 
-def _check_dataset(workspace, tmp_path, item_a, item_b) -> None:
-    """kite-build-dataset --labels: the corrected keypoints replace the projected ones."""
-    try:
-        from kite_data.dataset_builder import build_dataset
-    except ImportError:
-        pytest.skip("kite_data.dataset_builder (H5) not available yet: dataset assertion skipped")
-    del build_dataset  # filled in once the builder lands
+def _check_dataset(workspace, tmp_path, corrected_items, human_item) -> None:
+    """kite-build-dataset --labels: human labels come in with source 'human', and a corrected
+    keypoint replaces the projected one of its (episode, step)."""
+    import pyarrow.parquet as pq
+
+    from kite_data.dataset_builder import build_dataset
+
+    labels = {r.item_id: r for r in read_labels(workspace.labels) if r.source == "corrected"}
+    human = [r for r in read_labels(workspace.labels) if r.source == "human"]
+    out = tmp_path / "dataset"
+    report = build_dataset(workspace.episodes_dir, out, labels=workspace.labels, images_dir=workspace.images_dir,
+                           n_points=256, workers=1, progress=False)
+    assert report.written and not report.label_skips, report.label_skips
+    g = pq.read_table(out / "grounding").to_pylist()
+    for item in corrected_items:
+        lb = labels[item.item_id]
+        rows = [r for r in g if r["episode_id"] == lb.episode_id and r["step"] == lb.step and r["source"] != "human"]
+        assert [r["source"] for r in rows] == ["corrected"], rows  # the projected row is gone
+        assert (rows[0]["u"], rows[0]["v"]) == pytest.approx((lb.u, lb.v))
+        assert rows[0]["labeler"] == "e2e"
+        # NOTE: the builder (kite_data.episode_samples) keeps the episode's instruction on a
+        # corrected row; the labeler's edited instruction (lb.instruction) is not used there yet.
+    (h,) = human
+    rows = [r for r in g if r["source"] == "human"]
+    assert len(rows) == 1 and rows[0]["episode_id"] == h.episode_id and rows[0]["step"] == h.step
+    assert (rows[0]["u"], rows[0]["v"], rows[0]["instruction"]) == pytest.approx((h.u, h.v, "the blue circle"))
+    # Steps nobody touched keep their projected keypoint.
+    assert any(r["source"] == "projected" for r in g)
