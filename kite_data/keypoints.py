@@ -30,7 +30,8 @@ class ProjectedKeypoint:
     u, v: pixel (NaN when the point is behind the camera); depth_m: the point's z in the
     camera frame (metres, <= 0 behind); in_frame: the pixel lies in the image and z > 0;
     visible: in_frame and not occluded (see :func:`project_keypoint`); surface_depth_m: the
-    depth image at the pixel (NaN when out of frame, invalid or no depth was given).
+    depth image at the pixel (:func:`surface_depth_at`; NaN when out of frame, invalid or no
+    depth was given).
     """
 
     u: float
@@ -42,15 +43,23 @@ class ProjectedKeypoint:
 
 
 def surface_depth_at(depth_m: np.ndarray, u: float, v: float) -> float:
-    """Depth (metres) of the pixel whose centre is nearest (u, v); NaN if outside or invalid."""
+    """Depth (metres) of the surface seen at (u, v): the largest valid depth among the (up to
+    four) pixel centres around it; NaN when none is valid or (u, v) is outside the image.
+
+    Taking the far one of the neighbours keeps a point on a steep, distant surface (a table at
+    a grazing angle changes depth by centimetres per pixel) from being called occluded just
+    because its pixel was rounded; a real occluder covers all four."""
     if not (math.isfinite(u) and math.isfinite(v)):
         return math.nan
-    i, j = int(round(v)), int(round(u))
     h, w = depth_m.shape[:2]
-    if not (0 <= i < h and 0 <= j < w):
+    if not (-0.5 <= u < w - 0.5 and -0.5 <= v < h - 0.5):
         return math.nan
-    d = float(depth_m[i, j])
-    return d if (math.isfinite(d) and d > 0) else math.nan
+    i0, j0 = int(math.floor(v)), int(math.floor(u))
+    rows = [i for i in (i0, i0 + 1) if 0 <= i < h]
+    cols = [j for j in (j0, j0 + 1) if 0 <= j < w]
+    d = np.asarray(depth_m[np.ix_(rows, cols)], dtype=np.float64)
+    d = d[np.isfinite(d) & (d > 0)]
+    return float(d.max()) if d.size else math.nan
 
 
 def project_keypoint(point_world: np.ndarray, calib: CameraCalibration, depth_m: np.ndarray | None, *,
