@@ -4,7 +4,8 @@ Writes ``--seconds`` of log time (3 cameras x 30 Hz colour + depth, plus 30 Hz r
 through :class:`kite_data.mcap_writer.EpisodeWriter` and through a naive baseline writer,
 in the same process, pinned to one CPU with one OpenCV/BLAS thread. The frames are textured
 table-top scenes with sensor noise (moving objects, a tilted table plane, 1 mm depth noise,
-3% invalid depth), precomputed before timing so only writing is timed: colour encoding, depth
+3% invalid depth), or with ``--sim`` the PyBullet workcell's three cameras plus sensor noise,
+precomputed before timing so only writing is timed: colour encoding, depth
 quantisation, protobuf serialisation, chunk compression and the file writes, close included.
 
 Configurations:
@@ -21,6 +22,7 @@ Usage::
 
     python bench/bench_record.py                     # 5 s of log time per config (< 60 s total)
     python bench/bench_record.py --seconds 5 --repeat 3   # best of 3 interleaved rounds
+    python bench/bench_record.py --sim                    # frames rendered by the PyBullet workcell
     python bench/bench_record.py --seconds 20 --configs kite-jpeg-zstd,kite-jpeg-lz4,kite-raw-zstd,baseline-png
 """
 
@@ -105,6 +107,26 @@ def scene_frames(camera_index: int, n: int, rng: np.random.Generator) -> list[tu
         depth[:, :8] = 0.0  # IR/RGB baseline shadow at the border
         frames.append((rgb, depth.astype(np.float32)))
     return frames
+
+
+def sim_frames(n: int, rng: np.random.Generator, seed: int = 1) -> list[list[tuple[np.ndarray, np.ndarray]]]:
+    """Per camera, n frames of the PyBullet workcell (tier-2 clutter): one render per camera,
+    then per frame the noise a real RGB-D sensor adds (sigma 2 on colour, 1 mm on depth)."""
+    from robot.sim.scene import SceneConfig, Workcell  # only here: the default needs no sim
+
+    out = []
+    with Workcell(SceneConfig(seed=seed, tier=2, resolution=(W, H))) as cell:
+        if tuple(cell.cameras) != CAMERAS:
+            raise SystemExit(f"sim cameras {list(cell.cameras)} != {list(CAMERAS)}")
+        for cam in cell.cameras.values():
+            f = cam.capture()
+            frames = []
+            for _ in range(n):
+                rgb = np.clip(f.rgb + rng.normal(0, 2.0, f.rgb.shape), 0, 255).astype(np.uint8)
+                depth = np.where(f.depth_m > 0, f.depth_m + rng.normal(0, 0.001, f.depth_m.shape), 0)
+                frames.append((rgb, depth.astype(np.float32)))
+            out.append(frames)
+    return out
 
 
 def make_calibrations() -> list[CameraCalibration]:
@@ -192,6 +214,8 @@ def main(argv: list[str] | None = None) -> None:
                     help=f"comma-separated, from {list(CONFIGS)}")
     ap.add_argument("--repeat", type=int, default=1, help="interleaved rounds; the best of each is shown")
     ap.add_argument("--unique-frames", type=int, default=15, help="distinct frames per camera, cycled")
+    ap.add_argument("--sim", action="store_true",
+                    help="frames rendered by the PyBullet workcell (+ sensor noise) instead of synthetic ones")
     ap.add_argument("--cpu", type=int, default=None, help="core to pin to (default: first allowed)")
     ap.add_argument("--out", type=Path, default=None, help="keep the files here (default: temp dir)")
     args = ap.parse_args(argv)
@@ -205,8 +229,12 @@ def main(argv: list[str] | None = None) -> None:
     cv2.setNumThreads(1)
     rng = np.random.default_rng(0)
     t0 = time.perf_counter()
-    frames = [scene_frames(i, args.unique_frames, rng) for i in range(len(CAMERAS))]
-    print(f"pinned to CPU {cpu}; generated {args.unique_frames} x {len(CAMERAS)} frames "
+    if args.sim:
+        frames = sim_frames(args.unique_frames, rng)
+    else:
+        frames = [scene_frames(i, args.unique_frames, rng) for i in range(len(CAMERAS))]
+    print(f"pinned to CPU {cpu}; {'sim-rendered' if args.sim else 'generated'} "
+          f"{args.unique_frames} x {len(CAMERAS)} frames "
           f"{W}x{H} in {time.perf_counter() - t0:.1f} s (not timed)")
     raw_per_triplet = len(CAMERAS) * (W * H * 3 + W * H * 2)  # rgb8 + uint16 depth bytes
 
@@ -235,7 +263,8 @@ def main(argv: list[str] | None = None) -> None:
           f"frames {W}x{H} at {FPS} Hz; real time needs {need} frames/s, "
           f"{1000 / FPS:.1f} ms per triplet, {raw_per_triplet * FPS / 1e6:.1f} MB/s raw input")
     hdr = (f"{'config':<16}{'frames/s':>10}{'need':>6}{'ms/triplet':>12}{'p95 ms':>8}{'max ms':>8}"
-           f"{'MB/s in':>9}{'file MB':>9}{'ratio':>7}{'RTF':>6}{'cpu/wall':>9}{'read':>6}"
+           f"{'MB/s in':>9}{'file MB':>9}{'ratio':>7}{'RTF':>6}{'cpu ms/trip':>12}{'RTF cpu':>8}"
+           f"{'cpu/wall':>9}{'read':>6}"
            f"{'speed vs base':>15}{'size vs base':>14}")
     print(hdr)
     for r in results:
@@ -246,11 +275,14 @@ def main(argv: list[str] | None = None) -> None:
         print(f"{r.name:<16}{fps:>10.1f}{need:>6}{1000 * r.wall_s / r.triplets:>12.2f}"
               f"{1000 * np.percentile(r.per_triplet_ms, 95):>8.1f}{1000 * r.per_triplet_ms.max():>8.1f}"
               f"{raw_per_triplet * r.triplets / r.wall_s / 1e6:>9.1f}{r.size_bytes / 1e6:>9.1f}"
-              f"{raw_per_triplet * r.triplets / r.size_bytes:>7.1f}{rtf:>6.2f}{r.cpu_s / r.wall_s:>9.2f}"
+              f"{raw_per_triplet * r.triplets / r.size_bytes:>7.1f}{rtf:>6.2f}"
+              f"{1000 * r.cpu_s / r.triplets:>12.2f}{r.triplets / FPS / r.cpu_s:>8.2f}{r.cpu_s / r.wall_s:>9.2f}"
               f"{r.frames_read_back:>6}{vs}")
     print("\nframes/s: camera frames (colour+depth) written per wall second; ms/triplet: wall time per "
           "3-camera step incl. close; RTF: log seconds per wall second (>= 1 keeps up); ratio: raw "
-          "input bytes / file bytes; read: triplets read back from the file; "
+          "input bytes / file bytes; cpu ms/trip, RTF cpu: the same per CPU second of this process "
+          "(what one uncontended core would do; cpu/wall < 0.9 means the core was shared); read: "
+          "triplets read back from the file; "
           f"best of {args.repeat} interleaved round(s).")
 
 
