@@ -10,47 +10,32 @@ finger pads. Its frame (see also :mod:`robot.skills`):
 The gripper is symmetric, so ``pose`` and ``pose · Rz(π)`` grasp the same way; motions pick
 whichever of the two the wrist (q7 limit ±2.967) reaches with less rotation.
 
-Motion (notes/sim_pybullet.md §3): Cartesian lines are lerp/slerp with an IK solve every
-``ik_every`` steps and POSITION_CONTROL (gain 0.3); joint-space moves interpolate to an IK goal
-found from several seeds. IK = plain ``calculateInverseKinematics`` re-solved on a kinematic
-*shadow* Panda in its own DIRECT client until the forward-kinematics error is below 1e-5 m
-(median 0.02 mm, where null-space IK keeps a 2 mm bias).
+Motion (notes/sim_pybullet.md §3): Cartesian lines are lerp/slerp with quintic timing, planned
+on the IK shadow (:mod:`robot.sim.panda_ik`) with a solve every ``ik_every`` steps, executed
+with POSITION_CONTROL (gain 0.3); joint-space moves interpolate to an IK goal found from
+several seeds. Measured: line deviation <= 0.25 mm, final error < 0.01 mm.
 """
 
 from __future__ import annotations
 
 import logging
 import math
-from typing import Callable, Sequence
+from typing import Sequence
 
 import numpy as np
 import pybullet
-from pybullet_utils.bullet_client import BulletClient
 
-from kite_data.geometry import quat_angle, quat_multiply, slerp
+from kite_data.geometry import quat_angle, slerp
 from kite_data.records import Pose, RobotState
 from robot.protocols import TickCallback
-from robot.sim.world import SimWorld, quiet_c_output
+from robot.sim.panda_ik import (ARM_JOINTS, EE_LINK, HOME_Q, PANDA_URDF, PandaKinematics,
+                                flip_about_approach)
+from robot.sim.world import SimWorld
 
 log = logging.getLogger(__name__)
 
-PANDA_URDF = "franka_panda/panda.urdf"
-ARM_JOINTS = (0, 1, 2, 3, 4, 5, 6)
 FINGER_JOINTS = (9, 10)
-#: Franka "ready" pose: EE 0.485 m above the base, pointing down, fingers closing along world y.
-HOME_Q = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
 MAX_OPENING = 0.08
-_RZ_PI = np.array([0.0, 0.0, 1.0, 0.0])  # xyzw quaternion of a half turn about z
-_IK_SEEDS = (HOME_Q,
-             np.array([0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.785]),
-             np.array([0.0, 0.2, 0.0, -1.8, 0.0, 1.8, -0.785]),
-             np.array([0.0, -0.5, 0.0, -2.0, -1.57, 1.57, 0.0]),
-             np.array([0.0, -0.5, 0.0, -2.0, 1.57, 1.57, 0.0]))
-
-
-def flip_about_approach(q_xyzw: np.ndarray) -> np.ndarray:
-    """``q · Rz(π)``: the same grasp with the fingers swapped (parallel-gripper symmetry)."""
-    return quat_multiply(np.asarray(q_xyzw, dtype=np.float64), _RZ_PI)
 
 
 def _smoothstep(s: float) -> float:
@@ -63,7 +48,7 @@ class SimPanda:
     """Franka Panda in a :class:`SimWorld`; satisfies :class:`robot.protocols.Robot`."""
 
     name = "panda_sim"
-    EE_LINK = 11
+    EE_LINK = EE_LINK
     POS_TOL = 0.005            # move_to "reached": metres
     ANG_TOL = math.radians(3)  # and radians
 
@@ -100,26 +85,16 @@ class SimPanda:
                                        jointType=pybullet.JOINT_GEAR, jointAxis=[1, 0, 0],
                                        parentFramePosition=[0, 0, 0], childFramePosition=[0, 0, 0])
         self.p.changeConstraint(gear, gearRatio=-1, erp=0.1, maxForce=50)
-        # Kinematic twin for IK refinement: its own client so probing never disturbs physics.
-        with quiet_c_output((1,)):
-            self._shadow = BulletClient(connection_mode=pybullet.DIRECT)
-        if self._shadow._client < 0:
-            raise RuntimeError("could not connect the IK shadow client")
-        import pybullet_data
-        self._shadow.setAdditionalSearchPath(pybullet_data.getDataPath())
-        self._shadow_body = self._shadow.loadURDF(PANDA_URDF, self.base_position, self.base_quat,
-                                                  useFixedBase=True)
-        world.add_close_callback(self.close)
-        self._closed_flag = False
+        self.kin = PandaKinematics(self.base_position, self.base_quat)
+        world.add_close_callback(self.kin.close)
         self._gripper_closed = False
         self._tick_cb: TickCallback | None = None
         world.add_tick_callback(self._on_tick)
         self.reset_joints(HOME_Q, gripper_width=MAX_OPENING)
 
     def close(self) -> None:
-        if not self._closed_flag:
-            self._closed_flag = True
-            self._shadow.disconnect()
+        """Disconnect the IK shadow (also done when the world closes)."""
+        self.kin.close()
 
     # -- state -------------------------------------------------------------------------------
     def now_ns(self) -> int:
@@ -158,126 +133,23 @@ class SimPanda:
             touch.append({c[2] for c in pts if c[2] != self.body})
         return touch[0] & touch[1]
 
-    # -- kinematics --------------------------------------------------------------------------
-    def _shadow_fk(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        for j, v in zip(ARM_JOINTS, q):
-            self._shadow.resetJointState(self._shadow_body, j, float(v))
-        st = self._shadow.getLinkState(self._shadow_body, self.EE_LINK, computeForwardKinematics=1)
-        return np.array(st[4]), np.array(st[5])
-
+    # -- kinematics (on the shadow; physics untouched) ------------------------------------------
     def fk(self, q: np.ndarray) -> Pose:
-        """EE pose for arm joints ``q`` (7,), computed on the shadow (physics untouched)."""
-        pos, orn = self._shadow_fk(np.asarray(q, dtype=np.float64))
-        return Pose(pos, orn)
-
-    def _pose_error(self, q: np.ndarray, pos: np.ndarray, orn: np.ndarray) -> tuple[float, float]:
-        p, o = self._shadow_fk(q)
-        return float(np.linalg.norm(p - pos)), quat_angle(o, orn)
-
-    def _refine(self, pos: np.ndarray, orn: np.ndarray, q0: np.ndarray, iters: int = 10,
-                null_space: bool = False) -> np.ndarray:
-        """Plain IK re-solved from its own answer: each call starts at the previous solution."""
-        q = np.asarray(q0, dtype=np.float64).copy()
-        for k in range(iters):
-            self._shadow_fk(q)  # sets the shadow's joints: pybullet IK seeds from current state
-            kw = {}
-            if null_space and k == 0:
-                kw = dict(lowerLimits=self.lower.tolist(), upperLimits=self.upper.tolist(),
-                          jointRanges=(self.upper - self.lower).tolist(), restPoses=q.tolist())
-            sol = self._shadow.calculateInverseKinematics(
-                self._shadow_body, self.EE_LINK, pos.tolist(), orn.tolist(),
-                maxNumIterations=100, residualThreshold=1e-6, **kw)
-            q = np.array(sol[:7])
-            dp, da = self._pose_error(q, pos, orn)
-            if dp < 1e-5 and da < 1e-4:
-                break
-        return q
-
-    def _dls(self, pos: np.ndarray, orn: np.ndarray, q0: np.ndarray, iters: int = 150,
-             damping: float = 0.05) -> np.ndarray:
-        """Damped least squares clamped to the joint limits, with a null-space pull toward
-        ``q0``: slower than pybullet's IK but it never leaves the limits (wrist, q6)."""
-        lo, hi = self.lower + 1e-3, self.upper - 1e-3
-        q = np.clip(np.asarray(q0, dtype=np.float64), lo, hi)
-        rest = q.copy()
-        zeros = [0.0] * 9
-        for _ in range(iters):
-            p, o = self._shadow_fk(q)
-            e_pos = pos - p
-            dq_rot = quat_multiply(orn, np.array([-o[0], -o[1], -o[2], o[3]]))
-            if dq_rot[3] < 0:
-                dq_rot = -dq_rot
-            e_rot = 2.0 * dq_rot[:3]  # small-angle rotation vector
-            if np.linalg.norm(e_pos) < 1e-6 and np.linalg.norm(e_rot) < 1e-5:
-                break
-            lin, ang = self._shadow.calculateJacobian(self._shadow_body, self.EE_LINK, [0, 0, 0],
-                                                      list(q) + [0.0, 0.0], zeros, zeros)
-            J = np.vstack([np.array(lin)[:, :7], np.array(ang)[:, :7]])
-            e = np.concatenate([e_pos, e_rot])
-            JJt = J @ J.T + damping ** 2 * np.eye(6)
-            J_pinv = J.T @ np.linalg.inv(JJt)
-            dq = J_pinv @ e + (np.eye(7) - J_pinv @ J) @ (0.1 * (rest - q))
-            step = float(np.max(np.abs(dq)))
-            if step > 0.3:
-                dq *= 0.3 / step
-            q = np.clip(q + dq, lo, hi)
-        return q
-
-    def _wrap_into_limits(self, q: np.ndarray) -> np.ndarray | None:
-        """Shift revolute joints by ±2π into their limits; None if impossible."""
-        q = q.copy()
-        for i in range(7):
-            for shift in (0.0, -2 * np.pi, 2 * np.pi):
-                if self.lower[i] - 1e-4 <= q[i] + shift <= self.upper[i] + 1e-4:
-                    q[i] += shift
-                    break
-            else:
-                return None
-        return np.clip(q, self.lower, self.upper)
+        """EE pose for arm joints ``q`` (7,)."""
+        return self.kin.fk(q)
 
     def solve_ik(self, pose: Pose, q_seed: np.ndarray | None = None, *, tol: float = 0.005,
                  null_space: bool = False) -> np.ndarray | None:
-        """(7,) arm joints reaching ``pose`` exactly as given (no symmetry flip), or None if
-        the best solution is off by more than ``tol`` m / 3° or violates joint limits."""
-        seed = self.q() if q_seed is None else np.asarray(q_seed, dtype=np.float64)
-        pos, orn = pose.position, pose.quat_xyzw
-        q = self._wrap_into_limits(self._refine(pos, orn, seed, null_space=null_space))
-        if q is None or not self._within(q, pos, orn, tol):
-            # Plain IK ignores joint limits; the clamped solver stays inside them.
-            q = self._dls(pos, orn, seed)
-            if not self._within(q, pos, orn, 1e-4):
-                q = self._refine(pos, orn, q, iters=3)  # polish to pybullet's accuracy
-                q = self._wrap_into_limits(q)
-            if q is None or not self._within(q, pos, orn, tol):
-                return None
-        return q
-
-    def _within(self, q: np.ndarray, pos: np.ndarray, orn: np.ndarray, tol: float) -> bool:
-        dp, da = self._pose_error(q, pos, orn)
-        return dp <= tol and da <= self.ANG_TOL
+        """(7,) arm joints reaching ``pose`` as given (no twin), seeded by ``q_seed`` (default:
+        the current joints); None if off by more than ``tol`` m / 3° (see :mod:`panda_ik`)."""
+        seed = self.q() if q_seed is None else q_seed
+        return self.kin.solve_ik(pose, seed, tol=tol, null_space=null_space)
 
     def solve_ik_robust(self, pose: Pose, q_seed: np.ndarray | None = None, *,
                         allow_flip: bool = True) -> np.ndarray | None:
-        """IK from several seeds (current q, home, preset postures; plain then null-space) and
-        both symmetric orientations; returns the valid solution closest to the seed."""
-        seed = self.q() if q_seed is None else np.asarray(q_seed, dtype=np.float64)
-        poses = [pose]
-        if allow_flip:
-            poses.append(Pose(pose.position, flip_about_approach(pose.quat_xyzw)))
-        best, best_cost = None, np.inf
-        for cand in poses:
-            for s in (seed,) + _IK_SEEDS:
-                for ns in (False, True):
-                    q = self.solve_ik(cand, s, null_space=ns)
-                    if q is None:
-                        continue
-                    cost = float(np.sum(np.abs(q - seed)))
-                    if cost < best_cost:
-                        best, best_cost = q, cost
-                    break
-                if best_cost < 0.5:
-                    return best  # near the seed: no farther branch can be better by much
-        return best
+        """Multi-seed IK (and the Rz(π) twin); the valid solution nearest ``q_seed``."""
+        seed = self.q() if q_seed is None else q_seed
+        return self.kin.solve_ik_robust(pose, seed, allow_flip=allow_flip)
 
     # -- motion ------------------------------------------------------------------------------
     def _command_arm(self, q: np.ndarray) -> None:
@@ -375,8 +247,8 @@ class SimPanda:
             if sol is not None and float(np.max(np.abs(sol - q))) > 0.35:
                 # A jump this big in 1/60 s is a branch switch (or a 2π wrap), not motion:
                 # follow the current branch with the limit-respecting solver instead.
-                sol = self._dls(pos, orn, q, iters=30)
-                if not self._within(sol, pos, orn, 0.002):
+                sol = self.kin.dls(pos, orn, q, iters=30)
+                if not self.kin.within(sol, pos, orn, 0.002):
                     sol = None
             if sol is None:
                 return None
