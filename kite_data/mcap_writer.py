@@ -102,10 +102,12 @@ class EpisodeWriter:
 
     ``calibrations`` must name exactly the cameras of ``meta.cameras``; ``start_ns`` is the log
     time of the calibration and extrinsics messages (the episode start on the robot clock).
+    An existing ``<path>`` or ``<path>.part`` is replaced (with a warning) unless
+    ``overwrite=False``, which raises FileExistsError instead.
     """
 
     def __init__(self, path: str | Path, meta: EpisodeMeta, calibrations: Sequence[CameraCalibration],
-                 options: WriterOptions = WriterOptions(), *, start_ns: int) -> None:
+                 options: WriterOptions = WriterOptions(), *, start_ns: int, overwrite: bool = True) -> None:
         self.path = Path(path)
         self.part = part_path(self.path)
         self.options = options
@@ -118,6 +120,11 @@ class EpisodeWriter:
             raise ValueError(f"{self.path}: grounding_camera {meta.grounding_camera!r} "
                              f"not in cameras {list(meta.cameras)}")
         self._meta_dict = mm.meta_to_dict(meta)  # validate before creating any file
+        for existing in (self.path, self.part):
+            if existing.exists():
+                if not overwrite:
+                    raise FileExistsError(f"{existing} exists (pass overwrite=True to replace it)")
+                log.warning("%s exists; recording %s replaces it", existing, meta.episode_id)
         self.messages_written = 0
         self._closed = False
         self.path.parent.mkdir(parents=True, exist_ok=True)

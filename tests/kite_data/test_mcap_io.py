@@ -203,6 +203,8 @@ def test_writer_rejects_inconsistent_inputs(tmp_path):
         w.close(success=False)
     with EpisodeReader(tmp_path / "c.mcap") as r:
         assert r.meta.success is False and r.meta.finished
+    with pytest.raises(FileExistsError, match=r"c\.mcap exists"):
+        EpisodeWriter(tmp_path / "c.mcap", make_meta(), calibrations(), start_ns=T0, overwrite=False)
 
 
 # ---------------------------------------------------------------------------------------------
