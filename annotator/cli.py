@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import signal
 import sys
 import time
 
@@ -45,6 +46,10 @@ def main(argv: list[str] | None = None) -> int:
     c = app.session.counts()
     print(f"kite-annotate: {c.total} items ({c.left} left, {len(app.unreadable)} unreadable files) "
           f"at {app.url}", flush=True)
+    def _terminate(signum, frame):  # SIGTERM (service manager, CI) stops cleanly like Ctrl+C
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, _terminate)
     try:
         deadline = None if args.serve_seconds is None else time.monotonic() + args.serve_seconds
         while deadline is None or time.monotonic() < deadline:
