@@ -402,3 +402,19 @@ def test_meta_dict_round_trip():
         assert mm.meta_from_dict(mm.meta_to_dict(m)) == m
     with pytest.raises(mm.MessageFormatError, match="success='maybe'"):
         mm.meta_from_dict({**mm.meta_to_dict(make_meta()), "success": "maybe"})
+
+
+def test_bench_record_runs_and_reads_back(tmp_path):
+    root = Path(__file__).resolve().parents[2]
+    out = subprocess.run([sys.executable, str(root / "bench" / "bench_record.py"), "--seconds", "0.2",
+                          "--unique-frames", "1", "--configs", "kite-jpeg-zstd,baseline-png", "--out", str(tmp_path)],
+                         cwd=root, capture_output=True, text=True, timeout=120,
+                         env={**os.environ, "PYTHONPATH": str(root)})
+    assert out.returncode == 0, out.stderr
+    rows = {line.split()[0]: line.split() for line in out.stdout.splitlines()
+            if line.startswith(("kite-", "baseline-"))}
+    assert set(rows) == {"kite-jpeg-zstd", "baseline-png"}
+    assert rows["kite-jpeg-zstd"][-3] == rows["baseline-png"][-3] == "6"  # triplets read back
+    assert float(rows["baseline-png"][-1].rstrip("x")) == 1.0
+    with EpisodeReader(tmp_path / "kite-jpeg-zstd.mcap") as r:
+        assert r.meta.finished and len(r.frame_times("left")) == 6
