@@ -124,9 +124,10 @@ def load_checkpoint(path: str | Path, expected_kind: str | None = None) -> Check
 
 
 def load_grounding_model(run_dir: str | Path, device: str = "cpu", *, clip_dir: str | Path | None = None,
-                         checkpoint: str = MODEL_FILE):
+                         checkpoint: str = MODEL_FILE, text_encoder=None):
     """A :class:`training.predictors.GroundingPredictor` from a ``kite-train grounding`` run.
-    ``clip_dir`` overrides the CLIP directory recorded in the config (moved checkpoints)."""
+    ``clip_dir`` overrides the CLIP directory recorded in the config (moved checkpoints);
+    ``text_encoder`` reuses an already loaded encoder of the same kind and width."""
     from training.grounding_model import GroundingModelConfig, TwoStreamGroundingNet
     from training.predictors import GroundingPredictor
 
@@ -137,7 +138,8 @@ def load_grounding_model(run_dir: str | Path, device: str = "cpu", *, clip_dir: 
     cfg = GroundingModelConfig.from_dict(mcfg)
     model = TwoStreamGroundingNet(cfg)
     model.load_state_dict(ck.state_dict)
-    return GroundingPredictor(model, cfg, device=device, epoch=ck.epoch, manifest_hash=ck.manifest_hash)
+    return GroundingPredictor(model, cfg, device=device, epoch=ck.epoch, manifest_hash=ck.manifest_hash,
+                              text_encoder=text_encoder)
 
 
 def load_skill_policy(run_dir: str | Path, device: str = "cpu", *, checkpoint: str = MODEL_FILE):

@@ -33,6 +33,8 @@ from training.text_encoders import build_text_encoder
 
 log = logging.getLogger(__name__)
 
+PLOT_KEYS = ("loss", "px_err_median", "px_err_mean", "pck@5", "pck@10", "pck@20")
+
 
 @dataclass(frozen=True)
 class GroundingTrainConfig:
@@ -122,7 +124,7 @@ def train_grounding(dataset_dir: str | Path, run_dir: str | Path, model_cfg: Gro
     params = [p for p in model.parameters() if p.requires_grad]
     opt = torch.optim.Adam(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
     start, best = 0, float("inf")
-    metrics_log = MetricsLog(run_dir)
+    metrics_log = MetricsLog(run_dir, plot_keys=PLOT_KEYS)
     resume_path = run_dir / ckpt.RESUME_FILE
     if resume and resume_path.exists():
         ck = ckpt.load_checkpoint(resume_path, "grounding")
@@ -174,7 +176,7 @@ def train_grounding(dataset_dir: str | Path, run_dir: str | Path, model_cfg: Gro
                                      epoch=epoch, manifest_hash=mhash, metrics=metrics)
             ckpt.save_checkpoint(resume_path, kind="grounding", config=run_config, state_dict=state, epoch=epoch,
                                  manifest_hash=mhash, metrics=metrics, optimizer=opt.state_dict(), best_score=best)
-            metrics_log.plot()
+            metrics_log.maybe_plot()
         barrier(ctx)
     seconds = time.perf_counter() - t0
     final = {}

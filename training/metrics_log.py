@@ -11,6 +11,7 @@ import json
 import logging
 import math
 import os
+import time
 from collections import defaultdict
 from pathlib import Path
 from typing import Mapping
@@ -24,9 +25,11 @@ CURVES_FILE = "curves.png"
 class MetricsLog:
     """Appends metric records to ``<run_dir>/metrics.jsonl`` and renders ``curves.png``."""
 
-    def __init__(self, run_dir: str | Path):
+    def __init__(self, run_dir: str | Path, plot_keys: tuple[str, ...] | None = None, plot_every_s: float = 60.0):
         self.path = Path(run_dir) / METRICS_FILE
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.plot_keys, self.plot_every_s = plot_keys, plot_every_s
+        self._last_plot = time.monotonic()  # first plot after plot_every_s (or at the end)
 
     def log(self, record: Mapping) -> None:
         clean = {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in record.items()}
@@ -44,7 +47,14 @@ class MetricsLog:
         os.replace(tmp, self.path)
 
     def plot(self, out: str | Path | None = None) -> Path:
-        return plot_curves(self.path, out or self.path.with_name(CURVES_FILE))
+        self._last_plot = time.monotonic()
+        return plot_curves(self.path, out or self.path.with_name(CURVES_FILE), self.plot_keys)
+
+    def maybe_plot(self) -> Path | None:
+        """Re-render at most every ``plot_every_s`` seconds (a plot costs ~1 s on a busy CPU)."""
+        if time.monotonic() - self._last_plot >= self.plot_every_s:
+            return self.plot()
+        return None
 
 
 def read_metrics(path: str | Path) -> list[dict]:
@@ -60,8 +70,9 @@ def read_metrics(path: str | Path) -> list[dict]:
     return out
 
 
-def plot_curves(metrics_path: str | Path, out_png: str | Path) -> Path:
-    """One subplot per numeric metric, one line per split, x = epoch. Written atomically."""
+def plot_curves(metrics_path: str | Path, out_png: str | Path, keys: tuple[str, ...] | None = None) -> Path:
+    """One subplot per numeric metric (only ``keys`` when given), one line per split, x = epoch.
+    Written atomically."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -74,6 +85,8 @@ def plot_curves(metrics_path: str | Path, out_png: str | Path) -> Path:
         split = str(r.get("split", ""))
         for k, v in r.items():
             if k in ("epoch", "split", "n", "step") or isinstance(v, bool) or not isinstance(v, (int, float)):
+                continue
+            if keys is not None and k not in keys:
                 continue
             series[k][split].append((float(r["epoch"]), float(v)))
     names = sorted(series)
@@ -89,7 +102,7 @@ def plot_curves(metrics_path: str | Path, out_png: str | Path) -> Path:
         ax.legend(fontsize=7)
     for ax in list(axes.flat)[len(names):]:
         ax.axis("off")
-    fig.tight_layout()
+    fig.subplots_adjust(hspace=0.45, wspace=0.3)
     out_png = Path(out_png)
     tmp = out_png.with_name(out_png.stem + ".tmp.png")
     fig.savefig(tmp, dpi=80)

@@ -37,11 +37,15 @@ class GroundingPrediction(NamedTuple):
 
 
 class GroundingPredictor:
-    def __init__(self, model, cfg, *, device: str = "cpu", epoch: int = 0, manifest_hash: str = ""):
+    def __init__(self, model, cfg, *, device: str = "cpu", epoch: int = 0, manifest_hash: str = "",
+                 text_encoder=None):
         self.device = torch.device(device)
         self.model = model.to(self.device).eval()
         self.cfg, self.epoch, self.manifest_hash = cfg, epoch, manifest_hash
-        self.text = build_text_encoder(cfg.text_encoder, cfg.clip_dir)
+        if text_encoder is not None and (text_encoder.name != cfg.text_encoder or text_encoder.dim != cfg.text_dim):
+            raise ValueError(f"text encoder {text_encoder.name!r} ({text_encoder.dim}-d) does not match the "
+                             f"model's {cfg.text_encoder!r} ({cfg.text_dim}-d)")
+        self.text = text_encoder or build_text_encoder(cfg.text_encoder, cfg.clip_dir)
         self.mean, self.std = model.encoder.mean, model.encoder.std
 
     @torch.no_grad()

@@ -33,6 +33,8 @@ from training.waypoint_decoding import LossWeights, decode_waypoints, waypoint_l
 
 log = logging.getLogger(__name__)
 
+PLOT_KEYS = ("loss", "loss_cls", "loss_pos", "loss_rot", "pos_err_cm_mean", "rot_err_deg_mean", "class_acc")
+
 
 @dataclass(frozen=True)
 class SkillTrainConfig:
@@ -135,7 +137,7 @@ def train_skill(dataset_dir: str | Path, skill: str, run_dir: str | Path,
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     weights = LossWeights(cfg.w_cls, cfg.w_pos, cfg.w_rot)
     start, best = 0, float("inf")
-    metrics_log = MetricsLog(run_dir)
+    metrics_log = MetricsLog(run_dir, plot_keys=PLOT_KEYS)
     resume_path = run_dir / ckpt.RESUME_FILE
     if resume and resume_path.exists():
         ck = ckpt.load_checkpoint(resume_path, "skill")
@@ -188,7 +190,7 @@ def train_skill(dataset_dir: str | Path, skill: str, run_dir: str | Path,
                                      epoch=epoch, manifest_hash=mhash, metrics=metrics)
             ckpt.save_checkpoint(resume_path, kind="skill", config=run_config, state_dict=state, epoch=epoch,
                                  manifest_hash=mhash, metrics=metrics, optimizer=opt.state_dict(), best_score=best)
-            metrics_log.plot()
+            metrics_log.maybe_plot()
         barrier(ctx)
     seconds = time.perf_counter() - t0
     final = {}

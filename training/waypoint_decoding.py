@@ -62,7 +62,8 @@ def waypoint_loss(logits: torch.Tensor, offsets: torch.Tensor, rots: torch.Tenso
         l_rot = l_rot + rotation_loss(rots[:, :, k, :][m], tq, rotation).mean()
     l_pos, l_rot = l_pos / k_total, l_rot / k_total
     total = weights.cls * l_cls + weights.pos * l_pos + weights.rot * l_rot
-    return total, {"loss": float(total), "loss_cls": float(l_cls), "loss_pos": float(l_pos), "loss_rot": float(l_rot)}
+    parts = {"loss": total, "loss_cls": l_cls, "loss_pos": l_pos, "loss_rot": l_rot}
+    return total, {k: float(v.detach()) for k, v in parts.items()}
 
 
 @dataclass(frozen=True)

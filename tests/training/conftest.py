@@ -60,3 +60,11 @@ def write_tiny_clip(path: Path) -> Path:
 @pytest.fixture(scope="session")
 def tiny_clip_dir(tmp_path_factory) -> Path:
     return write_tiny_clip(tmp_path_factory.mktemp("clip") / "tiny-clip")
+
+
+@pytest.fixture(scope="session")
+def minilm_encoder():
+    """The real default text encoder (offline MiniLM), cached; loaded once per test session."""
+    from training.text_encoders import build_text_encoder
+
+    return build_text_encoder("minilm")

@@ -12,8 +12,9 @@ from training.text_encoders import CachedTextEncoder, CLIPTextEncoder, MiniLMTex
 
 
 @pytest.fixture(scope="module")
-def minilm():
-    return MiniLMTextEncoder()
+def minilm(minilm_encoder):
+    assert isinstance(minilm_encoder.encoder, MiniLMTextEncoder)
+    return minilm_encoder.encoder
 
 
 def test_minilm_is_pretrained_and_normalised(minilm):
