@@ -21,6 +21,7 @@ from __future__ import annotations
 import heapq
 import io
 import struct
+from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
 from typing import BinaryIO, Iterable, Iterator
@@ -33,6 +34,7 @@ from mcap.stream_reader import MAGIC_SIZE, breakup_chunk
 from mcap.writer import MCAP0_MAGIC
 
 _REC_HEADER = struct.Struct("<BQ")  # opcode, record length
+_CACHE_CHUNKS = 4  # ~1 MiB each with the default chunk size
 
 
 class McapIndexError(ValueError):
@@ -69,6 +71,9 @@ class McapIndex:
             self.problems: list[str] = []
             self._times: dict[int, list[int]] | None = None
             self._chunk_indexes: list = []
+            # Decoded chunks, most recent last: frame_at() for every camera at one stamp, or
+            # states after frames, hit the same chunk again.
+            self._cache: OrderedDict[int, list[Message]] = OrderedDict()
             self.complete = self._load_summary()
             if not self.complete or not self.chunks:
                 # No summary, or an unchunked/unindexed file: one linear pass indexes it.
@@ -196,6 +201,17 @@ class McapIndex:
         return out
 
     def _chunk_messages(self, offset: int) -> list[Message]:
+        hit = self._cache.get(offset)
+        if hit is not None:
+            self._cache.move_to_end(offset)
+            return hit
+        msgs = self._decode_chunk(offset)
+        self._cache[offset] = msgs
+        if len(self._cache) > _CACHE_CHUNKS:
+            self._cache.popitem(last=False)
+        return msgs
+
+    def _decode_chunk(self, offset: int) -> list[Message]:
         rec = self._read_record(offset)
         if rec is None:
             raise McapIndexError(f"{self.path}: record at byte {offset} runs past end of file")
