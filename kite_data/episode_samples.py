@@ -161,6 +161,8 @@ def episode_samples(ep: EpisodeReader, where: str, labels: Sequence[StoredLabel]
             frames = _frames_at(ep, first.observation_ns, params)
         except ValueError as e:
             res.step_issues.append(f"step {step}: {e}")
+            if step in corrected:
+                res.label_skips.append(LabelSkip(corrected[step].label_id, where, f"step {step} not built: {e}"))
             continue
         g = frames[gcam]
         kp = project_keypoint(first.pose.position, calib, g.depth_m, tolerance_m=params.visibility_tolerance_m)
@@ -215,12 +217,15 @@ def episode_samples(ep: EpisodeReader, where: str, labels: Sequence[StoredLabel]
         if cam not in ep.calibrations:
             res.label_skips.append(LabelSkip(lb.label_id, where, f"camera {cam!r} not in the episode"))
             continue
-        if lb.frame_time_ns is not None:
-            frame = ep.frame_at(cam, lb.frame_time_ns)
-        elif lb.step in steps:
-            frame = ep.frame_at(cam, steps[lb.step][0].observation_ns)
-        else:
+        want_ns = lb.frame_time_ns if lb.frame_time_ns is not None else (
+            steps[lb.step][0].observation_ns if lb.step in steps else None)
+        if want_ns is None:
             res.label_skips.append(LabelSkip(lb.label_id, where, "label has neither frame_time_ns nor a known step"))
+            continue
+        frame = ep.frame_at(cam, want_ns)
+        if abs(frame.stamp_ns - want_ns) > params.max_frame_offset_ns:
+            res.label_skips.append(LabelSkip(lb.label_id, where, f"no {cam!r} frame near the labeled time "
+                                                                  f"{want_ns} (nearest {frame.stamp_ns})"))
             continue
         c = ep.calibrations[cam]
         if not _inside(lb.u, lb.v, c.intrinsics.width, c.intrinsics.height):

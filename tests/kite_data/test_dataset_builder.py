@@ -250,6 +250,9 @@ def test_labels_add_human_rows_and_corrections_replace_projections(episodes, tmp
     _insert_label(con, e1, 30.0, 40.0, "corrected", t=1)
     _insert_label(con, e1, 33.0, 44.0, "corrected", t=2)  # newer correction wins
     _insert_label(con, e1, 90.5, 70.25, "human", instruction="grab the block from the right", t=3)
+    e3 = _insert_item(con, kind="episode", episode_file=f"{GOOD[2]}.mcap", episode_id=GOOD[2], step=0,
+                      frame_time_ns=T0 + 60 * 10**9, camera="front")  # no frame a minute later
+    _insert_label(con, e3, 50.0, 50.0, "human")
     e2 = _insert_item(con, kind="episode", episode_file="gone.mcap", episode_id="ep-gone", step=0,
                       frame_time_ns=T0, camera="front")
     _insert_label(con, e2, 10.0, 10.0, "human")
@@ -271,6 +274,7 @@ def test_labels_add_human_rows_and_corrections_replace_projections(episodes, tmp
     assert any(w == "changed.png" and r.startswith("image changed") for w, r in skips)
     assert any(w == "missing.png" and r.startswith("image file not found") for w, r in skips)
     assert any(w == f"{GOOD[1]}.mcap" and r.startswith("superseded") for w, r in skips)
+    assert any(w == f"{GOOD[2]}.mcap" and r.startswith("no 'front' frame near the labeled time") for w, r in skips)
 
     rows = dio.load_grounding(tmp_path / "ds")
     ep1 = [r for r in rows if r.episode_id == GOOD[1]]
