@@ -52,7 +52,10 @@ class BuildParams:
     split_fractions: tuple[float, float, float] = schema.DEFAULT_SPLIT_FRACTIONS
     include_failed: bool = False
     mask_radius_px: float = 10.0
-    visibility_tolerance_m: float = 0.03
+    # Measured on 15 scripted sim demos (pick, pick_place, open, semantic_grasp; 320x240): the
+    # target's own surface sat 0.4-3.2 cm in front of the grasp point, so 3 cm (the
+    # project_keypoint default) called one unoccluded eggplant hidden; 4 cm does not.
+    visibility_tolerance_m: float = 0.04
     max_frame_offset_ns: int = 100_000_000
 
 
