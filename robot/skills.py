@@ -52,8 +52,8 @@ class SkillParams:
 
     approach_offset: pre-grasp / retreat distance along the approach axis; lift: rise after a
     pick; place_height: release height above a place waypoint; speed: mean Cartesian speed;
-    transit_clearance: moves between distant xy locations travel at least this far above the
-    goal; joint_move_angle: reorientations larger than this use a joint-space move;
+    transit_clearance: moves between distant xy locations rise to (if lower) and traverse to
+    this height above the goal before descending onto it; joint_move_angle: reorientations larger than this use a joint-space move;
     pull_distance: drawer pull length (open); push_distance: push length (close);
     push_stall: a push that stops at most this short of its waypoint along the approach axis
     (and within 5 mm across it) still counts as reached: the closed drawer blocked it.
@@ -170,7 +170,9 @@ class _Run:
             return self.move("transit", goal, linear=False)
         if np.linalg.norm(goal.position[:2] - cur.position[:2]) < 0.02:
             return self.move("transit", goal)
-        z_t = max(cur.position[2], goal.position[2] + self.p.transit_clearance)
+        # Hover ``transit_clearance`` above the goal; from higher up (home) the line down to the
+        # hover point stays above it, and a traverse at home height may be out of reach.
+        z_t = goal.position[2] + self.p.transit_clearance
         ok = True
         if z_t - cur.position[2] > 0.01:
             ok &= self.move("rise", _with_position(cur, [*cur.position[:2], z_t]))

@@ -107,7 +107,8 @@ def test_pick_sequence_pregrasp_along_approach_then_lift():
     np.testing.assert_allclose(before[-2], [0.5, -0.1, 0.71], atol=1e-9)  # pre-grasp 5 cm above
     np.testing.assert_allclose(before[-1], wp.position, atol=1e-9)
     np.testing.assert_allclose(moves[-1], [0.5, -0.1, 0.71], atol=1e-9)  # lifted 5 cm
-    # The traverse stays at home height: no low sweep across the table.
+    # Hover 10 cm above the pre-grasp, then descend: no low sweep across the table.
+    np.testing.assert_allclose(before[-3], [0.5, -0.1, 0.81], atol=1e-9)
     assert all(m[2] >= 0.71 - 1e-9 for m in before[:-1])
 
 
