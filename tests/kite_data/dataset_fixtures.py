@@ -4,12 +4,26 @@ known pinhole cameras, so projected keypoints, fused clouds and occlusion have k
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
+from kite_data import mcap_messages as mm
+from kite_data import schema
 from kite_data.geometry import matrix_to_quat
-from kite_data.records import CameraCalibration, CameraIntrinsics, Pose, RGBDFrame
+from kite_data.mcap_writer import EpisodeWriter, WriterOptions
+from kite_data.records import (
+    CameraCalibration,
+    CameraIntrinsics,
+    EpisodeMeta,
+    Instruction,
+    Pose,
+    RGBDFrame,
+    RobotState,
+    WaypointMark,
+)
 
 TABLE_Z = 0.625
 TABLE_RGB = (120, 120, 120)
@@ -86,12 +100,6 @@ def render(calib: CameraCalibration, boxes=(DEFAULT_BOX,), stamp_ns: int = 0,
 # Synthetic MCAP episodes (written with the real EpisodeWriter)
 # --------------------------------------------------------------------------------------------
 
-import json  # noqa: E402
-
-from kite_data import schema  # noqa: E402
-from kite_data.mcap_writer import EpisodeWriter, WriterOptions  # noqa: E402
-from kite_data.records import EpisodeMeta, Instruction, RobotState, WaypointMark  # noqa: E402
-
 T0 = 1_000_000_000
 STEP_NS = 1_000_000_000
 GRASP_DOWN = np.array([1.0, 0.0, 0.0, 0.0])  # xyzw: 180 deg about x, gripper pointing down
@@ -123,8 +131,7 @@ def pick_place_steps(box: Box = DEFAULT_BOX) -> tuple[StepSpec, ...]:
 class _MissingCalibrationWriter(EpisodeWriter):
     """Writes no calibration message for the last camera (a broken recorder)."""
 
-    def _write_static(self, start_ns: int) -> None:  # noqa: D401 - test double of a private hook
-        from kite_data import mcap_messages as mm
+    def _write_static(self, start_ns: int) -> None:  # test double of the writer's private hook
         cams = self.meta.cameras
         for cam in cams[:-1]:
             c = self._calibs[cam]
@@ -137,7 +144,7 @@ class _MissingCalibrationWriter(EpisodeWriter):
 
 def write_episode(path, episode_id: str, *, task: str = "pick", steps=None, success: bool | None = True,
                   instruction: str = "pick up the red block", cameras=None, seed: int = 0,
-                  broken: str = "") -> "Path":
+                  broken: str = "") -> Path:
     """Write one synthetic episode with EpisodeWriter (raw colour, exact pixels).
 
     broken: "" | "missing_calibration" | "nan_pose" | "unfinished" (aborted -> .part kept).
@@ -160,7 +167,7 @@ def write_episode(path, episode_id: str, *, task: str = "pick", steps=None, succ
                             gripper_width=spec.gripper_width, gripper_closed=spec.skill == "pick",
                             observation_ns=obs, target="block")
         if broken == "nan_pose":
-            d = json.loads(__import__("kite_data.mcap_messages", fromlist=["x"]).waypoint_to_json(mark))
+            d = json.loads(mm.waypoint_to_json(mark))
             d["position"][0] = float("nan")
             w._add(schema.TOPIC_WAYPOINTS, mark.stamp_ns, json.dumps(d).encode())  # bypasses the writer's NaN guard
         else:
