@@ -76,6 +76,12 @@ class EpisodeReader:
         elif self._idx.problems:
             self._warn("; ".join(self._idx.problems))
         self.meta = self._read_meta()
+        ours, theirs = schema.SCHEMA_VERSION.split(".")[0], self.meta.schema_version.split(".")[0]
+        if ours != theirs:
+            raise self._err(f"{schema.METADATA_EPISODE}.schema_version={self.meta.schema_version!r}; this "
+                            f"reader understands {schema.SCHEMA_VERSION} (major {ours})")
+        if self.meta.schema_version != schema.SCHEMA_VERSION:
+            self._warn(f"schema_version {self.meta.schema_version} != {schema.SCHEMA_VERSION}")
         if not self.meta.finished:
             self._warn(f"{schema.METADATA_EPISODE}.finished=false: the recording did not finish"
                        + (f" (aborted: {self.meta.extra['aborted']})" if "aborted" in self.meta.extra else ""))

@@ -340,6 +340,12 @@ def test_no_metadata_and_bad_metadata_value(tmp_path):
     fw.close()
     with pytest.raises(EpisodeReadError, match=r"badseed\.mcap: metadata kite.episode.seed='seven'"):
         EpisodeReader(p)
+    p = tmp_path / "future.mcap"
+    fw = _foreign(p, schema_version="2.0.0")
+    fw.static()
+    fw.close()
+    with pytest.raises(EpisodeReadError, match=r"future\.mcap: kite.episode.schema_version='2.0.0'"):
+        EpisodeReader(p)
 
 
 def test_nan_poses(tmp_path):
