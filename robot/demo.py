@@ -1,0 +1,132 @@
+"""End-to-end sim demo: record seeded scripted demos for every tabletop task, then build the
+Parquet dataset from them. ``make demo`` runs it.
+
+Usage::
+
+    python -m robot.demo --out runs/demo
+    python -m robot.demo --out runs/demo --episodes-per-task 10 --resolution 640x480 --tier 2
+
+Writes ``OUT/episodes/*.mcap`` (open them in Foxglove, or label them with kite-annotate) and
+``OUT/dataset/`` (grounding/, skills/<skill>/, manifest.json), and prints what it did.
+
+The demo is a list of stages (:data:`STAGES`) run in order over one :class:`DemoRun`; each
+stage reads what earlier ones left there and returns lines for the closing summary, so
+training and evaluation stages slot in after ``build``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+from kite_data.build_cli import format_build_report
+from kite_data.dataset_builder import build_dataset
+from kite_data.mcap_writer import WriterOptions
+from kite_data.schema import TASKS
+from robot.sim.episode import record_batch
+from robot.sim.scene import SceneConfig
+
+
+@dataclass
+class DemoRun:
+    """Settings and the results stages hand on. out: run directory; results: stage name ->
+    that stage's return object (e.g. "record" -> BatchSummary, "build" -> BuildReport)."""
+
+    out: Path
+    episodes_per_task: int = 4
+    resolution: tuple[int, int] = (320, 240)
+    tier: int = 1
+    workers: int = 2
+    n_points: int = 8192
+    stream_rate_hz: float = 1.0
+    tasks: tuple[str, ...] = TASKS
+    results: dict[str, object] = field(default_factory=dict)
+
+    @property
+    def episodes_dir(self) -> Path:
+        return self.out / "episodes"
+
+    @property
+    def dataset_dir(self) -> Path:
+        return self.out / "dataset"
+
+
+def stage_record(run: DemoRun) -> list[str]:
+    configs = [SceneConfig(seed=s, task=t, tier=run.tier, resolution=run.resolution)
+               for t in run.tasks for s in range(run.episodes_per_task)]
+    summary = record_batch(configs, run.episodes_dir, writer_options=WriterOptions(),
+                           stream_rate_hz=run.stream_rate_hz, workers=run.workers)
+    run.results["record"] = summary
+    return summary.lines()
+
+
+def stage_build(run: DemoRun) -> list[str]:
+    report = build_dataset(run.episodes_dir, run.dataset_dir, n_points=run.n_points,
+                           workers=run.workers)
+    run.results["build"] = report
+    return format_build_report(report).splitlines()
+
+
+Stage = Callable[[DemoRun], list[str]]
+STAGES: list[tuple[str, Stage]] = [
+    ("record", stage_record),
+    ("build", stage_build),
+]
+"""(name, stage) in execution order; later stages (train, eval) append here."""
+
+
+def _resolution(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(f"--resolution must look like 320x240, got {text!r}") from e
+    return w, h
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m robot.demo", description=__doc__.split("\n\n")[0],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", type=Path, default=Path("runs/demo"), help="run directory")
+    ap.add_argument("--episodes-per-task", type=int, default=4, help="seeds 0..N-1 per task")
+    ap.add_argument("--resolution", type=_resolution, default=(320, 240), help="WxH (320x240)")
+    ap.add_argument("--tier", type=int, default=1, choices=(1, 2, 3))
+    ap.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
+    ap.add_argument("--points", type=int, default=8192, help="points per fused cloud")
+    ap.add_argument("--stages", default=",".join(n for n, _ in STAGES),
+                    help=f"comma-separated subset of {[n for n, _ in STAGES]}")
+    ap.add_argument("-v", "--verbose", action="store_true")
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
+                        format="%(levelname)s %(name)s: %(message)s")
+    wanted = [s.strip() for s in args.stages.split(",") if s.strip()]
+    known = dict(STAGES)
+    if unknown := [s for s in wanted if s not in known]:
+        print(f"robot.demo: unknown stage(s) {unknown}; stages: {list(known)}", file=sys.stderr)
+        return 2
+    if args.episodes_per_task < 1:
+        print(f"robot.demo: --episodes-per-task must be >= 1, got {args.episodes_per_task}",
+              file=sys.stderr)
+        return 2
+    run = DemoRun(out=args.out, episodes_per_task=args.episodes_per_task,
+                  resolution=args.resolution, tier=args.tier, workers=max(1, args.workers),
+                  n_points=args.points)
+    report: list[str] = []
+    for name, stage in STAGES:
+        if name not in wanted:
+            continue
+        t0 = time.perf_counter()
+        lines = stage(run)
+        report += [f"== {name} ({time.perf_counter() - t0:.1f} s)", *lines]
+    report += ["== files", f"episodes: {run.episodes_dir}", f"dataset:  {run.dataset_dir}"]
+    print("\n".join(report))
+    build = run.results.get("build")
+    return 0 if build is None or getattr(build, "written", False) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
