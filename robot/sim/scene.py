@@ -259,7 +259,7 @@ class Workcell:
         return TaskTarget(task, place=place)  # object/part filled in by _place_objects
 
     def _sample_specs(self, rng: np.random.Generator) -> list[tuple[object, str]]:
-        """(spec, role) in placement order: target first, then containers, distractors, clutter."""
+        """(spec, role) in placement order: the bowl (if any), the target, cloths, distractors."""
         cfg = self.config
         out: list[tuple[object, str]] = []
         household = [n for n in objects_mod.household_names()]
@@ -277,7 +277,9 @@ class Workcell:
         else:
             n_extra = int(rng.integers(2, 5)) if cfg.tier == 1 else int(rng.integers(5, 8))
         containers = [n for n in household if _is_container(n)]
-        pool = [n for n in household if n not in containers]
+        # No distractor shares the target's name, so the instruction stays unambiguous.
+        taken = {out[0][0].name} if out else set()
+        pool = [n for n in household if n not in containers and n not in taken]
         chosen = [str(n) for n in rng.choice(pool, size=min(n_extra, len(pool)), replace=False)]
         specs = [objects_mod.make_household(n, rng) for n in chosen]
         if cfg.task not in ("semantic_grasp", "open", "close"):
