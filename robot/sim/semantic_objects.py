@@ -167,7 +167,9 @@ def stuffed_animal(rng: np.random.Generator) -> tuple[str, list[Link], list[Part
 
 def _two_handled(rng: np.random.Generator, *, clamp: bool) -> tuple[str, list[Link], list[PartSpec]]:
     h = rng.uniform(0.018, 0.022)
-    rj = rng.uniform(0.011, 0.014) if not clamp else rng.uniform(0.013, 0.016)
+    # the pivot is the widest thing within the finger pads' 2 cm footprint, so a grasp
+    # there touches the joint link, not the handle roots or the jaw
+    rj = rng.uniform(0.017, 0.02)
     lh, s_end = rng.uniform(0.1, 0.12), rng.uniform(0.04, 0.05)
     wh = rng.uniform(0.014, 0.018) if not clamp else rng.uniform(0.018, 0.022)
     lj = rng.uniform(0.04, 0.05) if not clamp else rng.uniform(0.05, 0.065)
@@ -177,7 +179,7 @@ def _two_handled(rng: np.random.Generator, *, clamp: bool) -> tuple[str, list[Li
     names = ("left handle", "right handle") if not clamp else ("top handle", "bottom handle")
     links, parts = [], []
     for side, pname in zip((1, -1), names):
-        p0, p1 = (-0.004, side * 0.006), (-lh, side * s_end)
+        p0, p1 = (-(rj - 0.004), side * 0.006), (-lh, side * s_end)
         bar, length, yaw = _bar(p0, p1, wh, h)
         links.append(Link(pname.replace(" ", "_"), (bar,), 0.04, cg))
         g = np.add(p0, 0.85 * np.subtract(p1, p0))
@@ -186,16 +188,18 @@ def _two_handled(rng: np.random.Generator, *, clamp: bool) -> tuple[str, list[Li
     if clamp:  # two jaws with black pads at the tips
         jaw_prims = []
         for side in (1, -1):
-            jaw_prims.append(_bar((0.0, side * 0.008), (lj, side * 0.005), 0.008, h)[0])
-            jaw_prims.append(box((0.012, 0.006, h + 0.002), (lj, side * 0.004, h / 2 + 0.001), 0.0, rgba("black")))
+            jaw_prims.append(_bar((rj - 0.004, side * 0.008), (rj + lj, side * 0.005), 0.008, h)[0])
+            jaw_prims.append(box((0.012, 0.006, h + 0.002), (rj + lj, side * 0.004, h / 2 + 0.001), 0.0, rgba("black")))
         jaw_w = 0.024
     else:
-        jaw_prims = [box((lj * 0.6, 0.02, h), (lj * 0.3, 0.0, h / 2)), box((lj * 0.45, 0.013, h), (lj * 0.78, 0.0, h / 2))]
+        x0 = rj - 0.004
+        jaw_prims = [box((lj * 0.6, 0.02, h), (x0 + lj * 0.3, 0.0, h / 2)),
+                     box((lj * 0.45, 0.013, h), (x0 + lj * 0.78, 0.0, h / 2))]
         jaw_w = 0.02
     links += [joint, Link("jaw", tuple(jaw_prims), 0.05, metal)]
     parts += [
         _part("joint", "joint", (0.0, 0.0, grasp_z(h + 0.003)), HALF_PI, 2 * rj, ("pivot", "hinge", "center")),
-        _part("jaw", "jaw", (lj * (0.75 if clamp else 0.35), 0.0, grasp_z(h)), HALF_PI, jaw_w,
+        _part("jaw", "jaw", (rj + lj * 0.75 if clamp else rj + 0.006 + lj * 0.3, 0.0, grasp_z(h)), HALF_PI, jaw_w,
               ("jaws", "tip", "mouth")),
     ]
     return grip, links, parts
