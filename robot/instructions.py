@@ -9,6 +9,9 @@ files may add more, e.g. coffee skills). Tiers follow the paper's tabletop suite
 * tier 3 — free-form, indirect phrasing: requests, ordinals ("the 2nd drawer"), casual
   verbs ("shut the drawer that's at the bottom").
 
+Slot values are bare noun phrases without an article: ``object="lemon"``,
+``part="left handle"``, ``drawer="top"``, ``place="bowl"`` or ``place="top drawer"``.
+
 A :class:`Template`'s ``tier`` is ``None`` (usable at every tier) or 1, 2, 3 (tier-1
 templates are also used at tier 2). Slots: ``{object}``, ``{part}``, ``{drawer}``,
 ``{place}``, plus two filled from ``drawer``: ``{drawer_ordinal}`` ("second", "2nd";

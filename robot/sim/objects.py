@@ -18,9 +18,19 @@ Every object is URDF text built from primitives (:mod:`robot.sim.urdf_text`):
   symmetric).
 * Lateral friction 1.0 on every link (grasps hold when 2*mu*F > m*g).
 
-Household objects (``make_household``) are randomised per call; semantic-grasp objects
-(``make_semantic``) are deterministic per instance index, see
-:mod:`robot.sim.semantic_objects`.
+Sides: a part called "left ..." lies at +y, "right ..." at -y (clamp: "top" +y, "bottom"
+-y). With the object at world yaw psi its left part lies towards world (-sin psi, cos psi);
+mirror-image pairs look alike, so which one a *viewer* calls left is for the scene to
+decide from the grounding camera (e.g. compare the parts' projected u).
+
+Household objects (``make_household``, builders in :mod:`robot.sim.household_objects`) are
+randomised per call; semantic-grasp objects (``make_semantic``, builders in
+:mod:`robot.sim.semantic_objects`) are deterministic per instance index.
+
+pybullet caches a URDF by *path* within a client: rewriting a file and loading it again
+gives the old model, so write each text to a fresh file name (``SimWorld.load_urdf_text``
+does). Ray tests miss a freshly loaded multi-link body's child links until the next
+``stepSimulation``/``performCollisionDetection``.
 """
 
 from __future__ import annotations
