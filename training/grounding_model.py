@@ -111,6 +111,9 @@ class TwoStreamGroundingNet(nn.Module):
             self.laterals.append(nn.Conv2d(self.spatial.channels[levels - 1 - i], c, 1))
             cin = c
         self.head = nn.Sequential(conv_bn_relu(cin, cin), nn.Conv2d(cin, 1, 1))
+        # Start from the prior "keypoint is rare" (sigmoid(-4) ~ 2%): otherwise the first
+        # hundreds of steps only learn to push every pixel's logit down.
+        nn.init.constant_(self.head[1].bias, -4.0)
 
     def forward(self, rgb: torch.Tensor, depth: torch.Tensor | None, text: torch.Tensor) -> torch.Tensor:
         b, _, h, w = rgb.shape

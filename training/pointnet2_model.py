@@ -4,7 +4,8 @@ Input per point: xyz normalised (minus the keypoint-region centroid, divided by
 ``xyz_scale``), rgb in [0, 1] and the keypoint mask (1 = inside the keypoint region).
 Output per point: logits over K+1 classes (0 = background, k = near waypoint k), an offset
 from the point to each waypoint (normalised units) and a rotation per waypoint (a raw
-quaternion, or a 6D rotation when ``rotation="6d"``).
+quaternion, or a 6D rotation when ``rotation="6d"``). Offsets are in units of
+``offset_scale`` (normalised frame), so the regression targets are O(1).
 
 Shared MLPs are channels-last ``nn.Linear`` + BatchNorm1d: on CPU they are about twice as
 fast as the original code's 1x1 Conv2d (notes/ml_cpu.md §3). The index ops (FPS, ball query,
@@ -39,6 +40,7 @@ class PointNet2Config:
     dropout: float = 0.3
     rotation: str = "quat"
     xyz_scale: float = 1.0
+    offset_scale: float = 0.05  # offsets are predicted in units of this (O(1) regression targets)
     in_features: int = 7  # xyz (3) + rgb (3) + mask (1)
 
     def __post_init__(self) -> None:

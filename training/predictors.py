@@ -105,5 +105,5 @@ class SkillPolicy:
         xyz = torch.from_numpy(xyz_n)[None].to(self.device)
         f = torch.from_numpy(feats)[None].to(self.device)
         logits, off, rot = self.model(xyz, f, compute_sampling(xyz, self.cfg))
-        dec = decode_waypoints(xyz[0], logits[0], off[0], rot[0], self.cfg.rotation, self.top_m)
+        dec = decode_waypoints(xyz[0], logits[0], off[0], rot[0], self.cfg.rotation, self.top_m, self.cfg.offset_scale)
         return WaypointPrediction(dec.positions * self.cfg.xyz_scale + centre, dec.quats_xyzw, dec.confidences)

@@ -82,7 +82,7 @@ def evaluate_skill(model: PointNet2Seg, dataset: SkillTorchDataset, device: torc
         labels = b["labels"].to(device)
         correct += int((logits[0].argmax(-1) == labels).sum())
         total += int(labels.numel())
-        dec = decode_waypoints(xyz[0], logits[0], off[0], rot[0], model.cfg.rotation, top_m)
+        dec = decode_waypoints(xyz[0], logits[0], off[0], rot[0], model.cfg.rotation, top_m, model.cfg.offset_scale)
         scale = model.cfg.xyz_scale
         for j in range(k):
             true_p = b["wp_pos"][j].double().numpy()
@@ -169,7 +169,8 @@ def train_skill(dataset_dir: str | Path, skill: str, run_dir: str | Path,
             sampling = compute_sampling(xyz, model_cfg, cfg.backend)
             logits, off, rot = net(xyz, b["feats"].to(ctx.device), sampling)
             loss, parts = waypoint_loss(logits, off, rot, xyz, b["labels"].to(ctx.device), b["wp_pos"].to(ctx.device),
-                                        b["wp_quat"].to(ctx.device), model_cfg.rotation, weights)
+                                        b["wp_quat"].to(ctx.device), model_cfg.rotation, weights,
+                                        model_cfg.offset_scale)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()

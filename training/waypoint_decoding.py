@@ -6,8 +6,9 @@
 * Loss: class-balanced cross-entropy (background and waypoint points weigh half each, since
   positives are a few percent of the cloud) + L1 offset + rotation loss, the pose terms only on
   the ground-truth positives of each waypoint, as in the paper.
-* Decoding: per waypoint, the ``top_m`` most confident points vote: position = confidence-
-  weighted mean of (point + offset), rotation = weighted quaternion eigen-average.
+* Decoding: per waypoint, the ``top_m`` most confident points (those at least half as
+  confident as the best) vote: position = confidence-weighted mean of (point + offset),
+  rotation = weighted quaternion eigen-average.
 """
 
 from __future__ import annotations
@@ -42,9 +43,11 @@ class LossWeights:
 
 def waypoint_loss(logits: torch.Tensor, offsets: torch.Tensor, rots: torch.Tensor, xyz: torch.Tensor,
                   labels: torch.Tensor, wp_pos: torch.Tensor, wp_quat: torch.Tensor, rotation: str,
-                  weights: LossWeights = LossWeights()) -> tuple[torch.Tensor, dict[str, float]]:
-    """logits (B,N,K+1), offsets (B,N,K,3), rots (B,N,K,R), xyz (B,N,3), labels (B,N),
-    wp_pos (B,K,3) in the network's normalised frame, wp_quat (B,K,4) -> (loss, parts)."""
+                  weights: LossWeights = LossWeights(), offset_scale: float = 1.0
+                  ) -> tuple[torch.Tensor, dict[str, float]]:
+    """logits (B,N,K+1), offsets (B,N,K,3) in units of ``offset_scale``, rots (B,N,K,R),
+    xyz (B,N,3), labels (B,N), wp_pos (B,K,3) in the network's normalised frame,
+    wp_quat (B,K,4) -> (loss, parts). ``loss_pos`` is the L1 offset error in offset units."""
     ce = F.cross_entropy(logits.reshape(-1, logits.shape[-1]), labels.reshape(-1), reduction="none")
     pos_mask = labels.reshape(-1) > 0
     bg = ce[~pos_mask].mean() if (~pos_mask).any() else ce.new_zeros(())
@@ -56,7 +59,7 @@ def waypoint_loss(logits: torch.Tensor, offsets: torch.Tensor, rots: torch.Tenso
         m = labels == k + 1  # (B, N)
         if not m.any():
             continue
-        target_off = (wp_pos[:, None, k, :] - xyz)[m]  # (M, 3)
+        target_off = (wp_pos[:, None, k, :] - xyz)[m] / offset_scale  # (M, 3)
         l_pos = l_pos + (offsets[:, :, k, :][m] - target_off).abs().sum(-1).mean()
         tq = wp_quat[:, None, k, :].expand(-1, labels.shape[1], -1)[m]
         l_rot = l_rot + rotation_loss(rots[:, :, k, :][m], tq, rotation).mean()
@@ -78,8 +81,9 @@ class DecodedWaypoints:
 
 @torch.no_grad()
 def decode_waypoints(xyz: torch.Tensor, logits: torch.Tensor, offsets: torch.Tensor, rots: torch.Tensor,
-                     rotation: str, top_m: int = 32) -> DecodedWaypoints:
-    """One cloud: xyz (N,3), logits (N,K+1), offsets (N,K,3), rots (N,K,R) -> waypoints."""
+                     rotation: str, top_m: int = 32, offset_scale: float = 1.0) -> DecodedWaypoints:
+    """One cloud: xyz (N,3), logits (N,K+1), offsets (N,K,3) in units of ``offset_scale``,
+    rots (N,K,R) -> waypoints in the frame of xyz."""
     probs = torch.softmax(logits.to(torch.float64), dim=-1)
     k_total = offsets.shape[1]
     pos, quats, conf = [], [], []
@@ -87,7 +91,11 @@ def decode_waypoints(xyz: torch.Tensor, logits: torch.Tensor, offsets: torch.Ten
         c = probs[:, k + 1]
         m = min(top_m, len(c))
         w, idx = torch.topk(c, m)
-        votes = (xyz[idx].to(torch.float64) + offsets[idx, k].to(torch.float64))
+        # Pose heads are trained on positives only, so a point the net deems background must
+        # not vote: keep the top points whose confidence is at least half the best one's.
+        keep = w >= 0.5 * w[0]
+        w, idx = w[keep], idx[keep]
+        votes = xyz[idx].to(torch.float64) + offset_scale * offsets[idx, k].to(torch.float64)
         wn = w / w.sum().clamp(min=1e-12)
         pos.append((votes * wn[:, None]).sum(0).cpu().numpy())
         quats.append(average_quaternions(predictions_to_quats(rots[idx, k], rotation), wn.cpu().numpy()))

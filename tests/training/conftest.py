@@ -68,3 +68,27 @@ def minilm_encoder():
     from training.text_encoders import build_text_encoder
 
     return build_text_encoder("minilm")
+
+
+SIM_SEEDS = (3, 5)  # first seed, count: pick-t1 seeds 3,4,6 hash to train and 5,7 to val
+
+
+@pytest.fixture(scope="session")
+def sim_dataset(tmp_path_factory) -> Path:
+    """A real dataset from recorded PyBullet demos: ``kite-record sim --skill pick`` (5 episodes
+    at 160x120) then ``kite-build-dataset --points 2048``; 3 train and 2 val episodes."""
+    import subprocess
+    import sys
+
+    root = tmp_path_factory.mktemp("sim")
+    bin_dir = Path(sys.executable).parent
+    env = {**__import__("os").environ, "OMP_NUM_THREADS": "1"}
+    rec = subprocess.run([str(bin_dir / "kite-record"), "sim", "--skill", "pick", "--episodes", str(SIM_SEEDS[1]),
+                          "--seed", str(SIM_SEEDS[0]), "--out", str(root / "episodes"), "--resolution", "160x120",
+                          "--stream-rate", "0", "--workers", "2"], capture_output=True, text=True, env=env, timeout=300)
+    assert rec.returncode == 0, f"kite-record failed:\n{rec.stdout}\n{rec.stderr}"
+    build = subprocess.run([str(bin_dir / "kite-build-dataset"), str(root / "episodes"), "--out", str(root / "ds"),
+                            "--points", "2048", "--workers", "2", "--no-progress"], capture_output=True, text=True,
+                           env=env, timeout=300)
+    assert build.returncode == 0, f"kite-build-dataset failed:\n{build.stdout}\n{build.stderr}"
+    return root / "ds"
