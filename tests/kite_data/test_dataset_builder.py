@@ -308,3 +308,27 @@ def test_dataset_io_round_trip_and_version_check(tmp_path):
     (tmp_path / "manifest.json").write_text(json.dumps({"schema_version": "9.0.0"}))
     with pytest.raises(ValueError, match="schema_version='9.0.0' is incompatible"):
         dio.read_manifest(tmp_path)
+
+
+def test_hugging_face_datasets_decodes_image_and_depth(built):
+    """Optional: only where `datasets` is installed (not a toolkit dependency)."""
+    datasets = pytest.importorskip("datasets")
+    out, _ = built
+    ds = datasets.load_dataset("parquet", data_files={"train": str(out / "grounding" / "train.parquet")},
+                               cache_dir=str(out.parent / "hf_cache"))["train"]
+    assert isinstance(ds.features["image"], datasets.Image) and isinstance(ds.features["depth"], datasets.Image)
+    row = ds[0]
+    assert row["image"].mode == "RGB" and row["depth"].mode.startswith("I")
+    assert row["image"].size == (FRONT.intrinsics.width, FRONT.intrinsics.height)
+
+
+def test_polars_reads_struct_and_list_columns(built):
+    """Optional: only where `polars` is installed (not a toolkit dependency)."""
+    pl = pytest.importorskip("polars")
+    out, _ = built
+    g = pl.scan_parquet(str(out / "grounding" / "*.parquet")).select(
+        pl.col("image").struct.field("bytes").bin.size().alias("n"), pl.col("intrinsics").list.len().alias("k")
+    ).collect()
+    assert g["n"].min() > 0 and g["k"].unique().to_list() == [9]
+    s = pl.read_parquet(str(out / "skills" / "pick" / "*.parquet"), columns=["points_xyz"])
+    assert s["points_xyz"].list.len().unique().to_list() == [3 * N_POINTS]
