@@ -37,12 +37,14 @@ log = logging.getLogger(__name__)
 IMAGE_NODE = "/image"
 CLOUD_NODE = "/cloud"
 MARKER_RADIUS = 0.015  # scene units (the image is 1 unit tall)
+FOV = float(np.deg2rad(50.0))  # vertical field of view of every tab's camera
 
 # (label, hotkey, hint) of every action; each is a button and a command-palette entry.
+# Hotkeys avoid W A S D Q E and the arrow keys: viser's camera controls move on those.
 ACTIONS = (
-    ("Accept", "A", "accept the labels and go to the next unlabeled item"),
+    ("Accept", "Y", "accept the labels and go to the next unlabeled item"),
     ("Reject", "R", "reject this frame (bad image) and go on"),
-    ("Skip", "S", "skip for now"),
+    ("Skip", "L", "skip for now (label later)"),
     ("Undo", "U", "undo the last change"),
     ("Previous", "P", "previous item"),
     ("Next", "N", "next item"),
@@ -94,7 +96,7 @@ class AnnotatorApp:
         server.gui.main_panel.dock_right()
         server.scene.set_up_direction("-y")  # image rows grow downwards
         cam = server.initial_camera
-        cam.fov = float(np.deg2rad(50.0))
+        cam.fov = FOV
         cam.up = (0.0, -1.0, 0.0)
         cam.position, cam.look_at = initial_view("Both")
         server.on_client_connect(self._connect)
@@ -123,6 +125,7 @@ class AnnotatorApp:
             self.uis[cid] = ui
         try:
             ui.show_item()
+            ui.fit_view("Both")
         except SessionError:
             log.debug("client %s left while its first item was loading", cid)
 
@@ -205,16 +208,20 @@ class AnnotatorApp:
         return "\n".join(lines)
 
 
-def initial_view(which: str, aspect: float = 4 / 3, gap: float = 0.25) -> tuple[tuple, tuple]:
-    """Camera (position, look_at) that frames the image, the cloud, or both (OpenCV axes:
-    the camera looks along +z at the image plane z = 0)."""
+def initial_view(which: str, aspect: float = 4 / 3, gap: float = 0.25, canvas_aspect: float = 1.6,
+                 fov: float = float(np.deg2rad(50.0)), margin: float = 1.08) -> tuple[tuple, tuple]:
+    """Camera (position, look_at) that fits the image, the cloud, or both into a canvas of
+    ``canvas_aspect`` (width / height) with vertical ``fov``. OpenCV axes: the camera looks
+    along +z at the image plane z = 0 (the cloud sits to the right of the image)."""
     if which == "Image":
-        return (0.0, 0.0, -1.45), (0.0, 0.0, 0.0)
-    if which == "3D":
-        x = aspect + gap
-        return (x, 0.0, -1.6), (x, 0.0, 0.0)
-    x = (aspect + gap) / 2
-    return (x, 0.0, -2.9), (x, 0.0, 0.0)
+        x, half_w, half_h = 0.0, aspect / 2, 0.5
+    elif which == "3D":
+        x, half_w, half_h = aspect + gap, aspect / 2 + 0.15, 0.65  # the cloud is turned: some depth
+    else:
+        x, half_w, half_h = (aspect + gap) / 2, aspect + gap / 2 + 0.1, 0.6
+    t = np.tan(fov / 2)
+    dist = margin * max(half_h / t, half_w / (t * max(canvas_aspect, 0.2)))
+    return (float(x), 0.0, -float(dist)), (float(x), 0.0, 0.0)
 
 
 def _guarded(method):
@@ -254,6 +261,7 @@ class ClientUI:
         self.cloud = None
         self.placement: overlay.CloudPlacement | None = None
         self.dragging: int | None = None
+        self.home: tuple[tuple, tuple] | None = None  # camera (position, look_at) last fitted
         self.session.join(self.cid)
         self._build_gui()
 
@@ -278,8 +286,6 @@ class ClientUI:
             cmd = gui.add_command(label, description=hint, hotkey=key)
             cmd.on_trigger(functools.partial(self._action, label))
             self.commands[label] = cmd
-        for label, key in (("Next", "arrowright"), ("Previous", "arrowleft")):
-            gui.add_command(f"{label} ({key})", hotkey=key).on_trigger(functools.partial(self._action, label))
         self.view_buttons = gui.add_button_group("View", ("Both", "Image", "3D"))
         self.view_buttons.on_click(self._on_view)
         with gui.add_folder("Settings", expand_by_default=False):
@@ -462,8 +468,18 @@ class ClientUI:
 
     @_guarded
     def _on_view(self, event) -> None:
+        self.fit_view(self.view_buttons.value)
+
+    def fit_view(self, which: str = "Both") -> None:
+        """Point this tab's camera so the image / cloud / both fill its canvas."""
         aspect = self.plane.render_width if self.plane is not None else 4 / 3
-        position, look_at = initial_view(self.view_buttons.value, aspect)
+        cam = self.client.camera
+        try:
+            canvas = cam.image_width / max(cam.image_height, 1)
+        except AssertionError:  # no camera report yet
+            canvas = 1.6
+        position, look_at = initial_view(which, aspect, canvas_aspect=canvas, fov=FOV)
+        self.home = (position, look_at)
         with self.client.atomic():
             self.client.camera.up_direction = (0.0, -1.0, 0.0)
             self.client.camera.position = position

@@ -6,6 +6,10 @@ Usage::
     kite-annotate episodes/ --labels labels.sqlite --images extra_images/ --labeler alice
     kite-annotate episodes/ --labels labels.sqlite --port 8081     # then open http://127.0.0.1:8081
 
+Click the image to place the keypoint, drag the red sphere to correct it. Hotkeys (outside text
+fields): Y accept, R reject, L skip, U undo, N next, P previous, F first unlabeled, K add another
+(instruction, keypoint) pair; Ctrl/Cmd+K lists every command. W A S D Q E / arrows move the camera.
+
 Binds 127.0.0.1 by default; pass ``--host 0.0.0.0`` only on a trusted network (there is no
 login). Every tab is its own labeler position in the queue; labels are saved as you go.
 """

@@ -42,28 +42,41 @@ def _screen_xy(page, cam, p_world) -> tuple[float, float]:
     return box["x"] + sx, box["y"] + sy
 
 
-def _open_tab(browser, app, url):
-    before = set(app.uis)
-    ctx = browser.new_context(viewport={"width": 1280, "height": 800})
+def _start_tab(browser, url, width: int):
+    """Open a tab without waiting for it (both tabs start up at once)."""
+    ctx = browser.new_context(viewport={"width": width, "height": 700})
     page = ctx.new_page()
     errors: list[str] = []
     page.on("pageerror", lambda e: errors.append(str(e)))
     page.goto(url)
-    page.wait_for_selector("canvas[data-engine]", timeout=20000)
-    (cid,) = wait_until(lambda: list(set(app.uis) - before), timeout=20)
-    ui = app.uis[cid]
-    want = np.asarray(app.server.initial_camera.position)
+    return ctx, page, errors
 
-    def settled():  # the first camera report can predate the initial camera pose
-        try:
-            return np.allclose(ui.client.camera.position, want, atol=1e-3) and ui.image is not None
-        except AssertionError:
-            return False
 
-    wait_until(settled, timeout=20)
-    for close in page.locator(".mantine-Notification-closeButton").all():  # "software WebGL" toast
-        close.click()
-    return ctx, page, ui, errors
+def _finish_tab(app, page):
+    """Wait for the tab's viser client and its first item; tabs are told apart by canvas width
+    (each context has its own viewport width)."""
+    page.wait_for_selector("canvas[data-engine]", timeout=30000)
+
+    def ready():  # the camera must have settled where the app fitted it (fit_view on connect)
+        box = page.locator("canvas[data-engine]").bounding_box()  # shrinks once the panel docks
+        for ui in list(app.uis.values()):
+            try:
+                cam = ui.client.camera
+                if (ui.home is not None and abs(cam.image_width - box["width"]) < 1.5
+                        and np.allclose(cam.position, ui.home[0], atol=1e-3)
+                        and np.allclose(cam.look_at, ui.home[1], atol=1e-3) and ui.image is not None):
+                    wxyz = np.asarray(cam.wxyz)
+                    time.sleep(0.3)  # and no report still in flight: the pose stays put
+                    if np.allclose(cam.wxyz, wxyz, atol=1e-6) and np.allclose(cam.position, ui.home[0], atol=1e-3):
+                        return [ui]
+            except AssertionError:  # no camera report yet
+                continue
+        return None
+
+    (ui,) = wait_until(ready, timeout=30)
+    # Close the "software WebGL" toast (it covers the canvas' top-left); plain JS, no waiting.
+    page.evaluate("() => document.querySelectorAll('.mantine-Notification-closeButton').forEach(b => b.click())")
+    return ui
 
 
 def _pixel_xy(page, ui, u, v, z=0.0):
@@ -80,6 +93,11 @@ def test_two_browsers_label_without_collision(workspace, tmp_path):
     from playwright.sync_api import sync_playwright
 
     t_start = time.monotonic()
+    laps = [t_start]
+
+    def lap(what: str) -> None:
+        laps.append(time.monotonic())
+        print(f"  e2e {what}: +{laps[-1] - laps[-2]:.1f} s")
     app = AnnotatorApp(workspace.episodes_dir, workspace.labels, workspace.images_dir, port=0,
                        labeler="e2e", n_points=2000).start()
     url = f"http://127.0.0.1:{app.port}"
@@ -88,8 +106,11 @@ def test_two_browsers_label_without_collision(workspace, tmp_path):
     try:
         with sync_playwright() as p:
             browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=ARGS)
-            ctx_a, a, ua, errs_a = _open_tab(browser, app, url)
-            ctx_b, b, ub, errs_b = _open_tab(browser, app, url)
+            lap("launch")
+            ctx_a, a, errs_a = _start_tab(browser, url, 1024)
+            ctx_b, b, errs_b = _start_tab(browser, url, 960)
+            ua, ub = _finish_tab(app, a), _finish_tab(app, b)
+            lap("two tabs ready")
             item_a, item_b = ua.item, ub.item
             assert item_a.item_id != item_b.item_id  # each tab leases its own item
             assert item_a.kind == item_b.kind == "episode"
@@ -104,6 +125,7 @@ def test_two_browsers_label_without_collision(workspace, tmp_path):
             assert err_click < 1.0, f"click stored at ({ra.u:.2f}, {ra.v:.2f}), target {target_a}"
             assert np.hypot(rb.u - target_b[0], rb.v - target_b[1]) < 1.0
             assert ra.source == rb.source == "corrected"  # they moved the projected keypoints
+            lap("two clicks stored")
 
             # Tab a drags its marker to a new target.
             target_drag = (100.0, 70.0)
@@ -118,6 +140,7 @@ def test_two_browsers_label_without_collision(workspace, tmp_path):
             ra = wait_until(lambda: (r := _label_of(workspace.labels, item_a.item_id))
                             and np.hypot(r.u - target_drag[0], r.v - target_drag[1]) < 1.0 and r, timeout=10)
 
+            lap("drag stored")
             # Edit the instruction (wait past viser's 50 ms GUI throttle) and save.
             a.locator(f"xpath={INSTRUCTION_INPUT}").fill("the block in the top left")
             b.locator(f"xpath={INSTRUCTION_INPUT}").fill("the block, tab b")
@@ -129,12 +152,13 @@ def test_two_browsers_label_without_collision(workspace, tmp_path):
             print(f"annotator e2e screenshot: {shot}")
             a.get_by_role("button", name="Accept").click()
             wait_until(lambda: app.store.statuses()[item_a.item_id] == "labeled", timeout=10)
-            # Tab b saves with the hotkey (blur the text field first: hotkeys skip inputs).
-            box = b.locator("canvas[data-engine]").bounding_box()
-            b.mouse.click(box["x"] + 5, box["y"] + box["height"] - 5)
-            b.keyboard.press("a")
+            # Tab b saves with the hotkey (blur the text field first: hotkeys skip inputs;
+            # a click on the canvas corner would hit the axes gizmo and turn the camera).
+            b.evaluate("() => document.activeElement && document.activeElement.blur()")
+            b.keyboard.press("y")
             wait_until(lambda: app.store.statuses()[item_b.item_id] == "labeled", timeout=10)
 
+            lap("edits + saves")
             # Tab b adds a human (instruction, keypoint) pair on its next item with the hotkeys.
             wait_until(lambda: ub.item.item_id not in (item_a.item_id, item_b.item_id), timeout=10)
             item_h, target_h = ub.item, (40.0, 100.0)
@@ -147,6 +171,7 @@ def test_two_browsers_label_without_collision(workspace, tmp_path):
                                           if r.item_id == item_h.item_id and r.source == "human"), None), timeout=10)
             assert np.hypot(rh.u - target_h[0], rh.v - target_h[1]) < 1.0 and rh.instruction == "the blue circle"
 
+            lap("human pair")
             ra, rb = _label_of(workspace.labels, item_a.item_id), _label_of(workspace.labels, item_b.item_id)
             assert np.hypot(ra.u - target_drag[0], ra.v - target_drag[1]) < 1.0
             assert ra.instruction == "the block in the top left" and ra.labeler == "e2e"
