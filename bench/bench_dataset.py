@@ -10,12 +10,13 @@ generator of tests/kite_data/dataset_fixtures.py), one thread, best of ``--repea
 2. ``fuse_frames`` for 3 cameras at 640x480 -> 20k points: open3d voxel downsampling (ours)
    vs a numpy voxel hash (``np.unique`` over integer voxel keys, averaging per voxel).
 3. ``build_dataset`` throughput on ``--episodes`` synthetic episodes (320x240, 3 cameras,
-   pick->place): seconds per episode with 1 worker vs 2 workers (spawned processes).
+   pick->place): seconds per episode with 1 worker vs 2 workers (spawned processes; the
+   builder skips the pool below 8 episodes per worker).
 
 Usage::
 
     python bench/bench_dataset.py                  # ~30-60 s on 2 cores
-    python bench/bench_dataset.py --repeat 5 --episodes 16
+    python bench/bench_dataset.py --repeat 5 --episodes 32
 """
 
 from __future__ import annotations
@@ -99,7 +100,7 @@ def fuse_numpy(frames, calibs, box, voxel, n, rng):
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--episodes", type=int, default=8)
+    ap.add_argument("--episodes", type=int, default=16)  # >= 8 per worker, or the pool is skipped
     args = ap.parse_args()
 
     calibs = cameras(640, 480)

@@ -18,8 +18,12 @@
   ``out_dir``, then the old one is renamed away, the new one renamed in, the old one deleted.
   An existing ``out_dir`` that is not a KITE dataset is never replaced.
 
-Workers run with the 'spawn' start method (safe with open3d/pyarrow threads); ``workers <= 1``
-builds in-process. Memory per worker is one episode's rows.
+Workers run with the 'spawn' start method (safe with open3d/pyarrow threads). A spawned worker
+pays 2-5 s of imports (open3d alone ~2 s), so a build with fewer than
+:data:`MIN_EPISODES_PER_WORKER` episodes per worker uses fewer workers, and ``workers <= 1`` (or
+a handful of episodes) builds in-process (bench/bench_dataset.py: 8 small episodes took 2.3 s
+in-process vs 15 s with 2 spawned workers on a loaded 2-core box). Memory per worker is one
+episode's rows.
 """
 
 from __future__ import annotations
@@ -53,6 +57,7 @@ from kite_data.splits import check_fractions, image_split
 log = logging.getLogger(__name__)
 
 EPISODE_PATTERNS = ("*.mcap", "*.mcap.part")
+MIN_EPISODES_PER_WORKER = 8
 
 
 @dataclass(frozen=True)
@@ -309,13 +314,14 @@ def build_dataset(episodes_dir: str | Path, out_dir: str | Path, *, labels: str 
 def _run_jobs(jobs: list[_Job], workers: int, progress: bool) -> list[_Outcome]:
     bar = tqdm(total=len(jobs), desc="episodes", unit="ep", disable=not progress)
     out = []
+    workers = min(workers, len(jobs) // MIN_EPISODES_PER_WORKER)
     try:
-        if workers <= 1 or len(jobs) <= 1:
+        if workers <= 1:
             for j in jobs:
                 out.append(_run_job(j))
                 bar.update()
         else:
-            with mp.get_context("spawn").Pool(min(workers, len(jobs))) as pool:
+            with mp.get_context("spawn").Pool(workers) as pool:
                 for o in pool.imap(_run_job, jobs):
                     out.append(o)
                     bar.update()
