@@ -164,19 +164,19 @@ class _Run:
 
     def transit(self, goal: Pose) -> bool:
         """Reach ``goal`` from wherever the arm is without sweeping low across the table:
-        a joint-space move for large reorientations, else rise / traverse / descend."""
+        rise (if lower) to ``transit_clearance`` above the goal, go over the goal at that
+        height (a joint-space move when the grasp reorients by more than
+        ``joint_move_angle``, so large reorientations happen up there), descend onto it."""
         cur = self.robot.state().ee_pose
-        if grasp_angle(cur, goal) > self.p.joint_move_angle:
-            return self.move("transit", goal, linear=False)
-        if np.linalg.norm(goal.position[:2] - cur.position[:2]) < 0.02:
-            return self.move("transit", goal)
-        # Hover ``transit_clearance`` above the goal; from higher up (home) the line down to the
-        # hover point stays above it, and a traverse at home height may be out of reach.
         z_t = goal.position[2] + self.p.transit_clearance
+        hover = _with_position(goal, [*goal.position[:2], z_t])
+        big_turn = grasp_angle(cur, goal) > self.p.joint_move_angle
+        if not big_turn and np.linalg.norm(goal.position[:2] - cur.position[:2]) < 0.02:
+            return self.move("transit", goal)
         ok = True
         if z_t - cur.position[2] > 0.01:
             ok &= self.move("rise", _with_position(cur, [*cur.position[:2], z_t]))
-        ok &= self.move("traverse", _with_position(goal, [*goal.position[:2], z_t]))
+        ok &= self.move("traverse", hover, linear=not big_turn)
         return self.move("descend", goal) and ok
 
     def outcome(self, width: float) -> SkillOutcome:

@@ -118,14 +118,16 @@ def test_open_and_close_sequences_follow_the_approach_axis():
     p = SkillParams()
     execute_open(robot, wp, p)
     moves = [e for e in robot.log if e[0] == "move"]
-    assert moves[0][2] is False  # top-down -> horizontal: joint-space transit
-    ys = [m[1][1] for m in moves]
+    # Top-down -> horizontal: a joint-space move to hover above the pre-grasp, then descend.
+    assert moves[0][2] is False and moves[1][2] is True
+    np.testing.assert_allclose(moves[0][1], [0.5, 0.21, 0.88], atol=1e-9)
+    ys = [m[1][1] for m in moves[1:]]
     np.testing.assert_allclose(ys[:3], [0.21, 0.26, 0.26 - p.pull_distance], atol=1e-9)
     robot = KinematicRobot(top_down_grasp_pose((0.3, 0.0, 1.1), 0.0))
     execute_close(robot, wp, p)
     assert robot.log[0] == ("close",)
     ys = [e[1][1] for e in robot.log if e[0] == "move"]
-    np.testing.assert_allclose(ys[:2], [0.26 - p.push_distance, 0.26], atol=1e-9)
+    np.testing.assert_allclose(ys[1:3], [0.26 - p.push_distance, 0.26], atol=1e-9)
     assert set(SKILL_CONTROLLERS) == {"pick", "place", "open", "close"}
 
 
