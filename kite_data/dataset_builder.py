@@ -182,7 +182,10 @@ def _image_label_rows(labels: Sequence[StoredLabel], images_dir: Path | None,
         if images_dir is None:
             skips.append(LabelSkip(lb.label_id, where, "image label but no images directory given (--images)"))
             continue
-        path = images_dir / (lb.image_path or "")
+        path = (images_dir / (lb.image_path or "")).resolve()
+        if not path.is_relative_to(images_dir.resolve()):  # a label store must not point elsewhere
+            skips.append(LabelSkip(lb.label_id, where, f"image path resolves outside {images_dir}"))
+            continue
         if not lb.image_path or not path.is_file():
             skips.append(LabelSkip(lb.label_id, where, f"image file not found: {path}"))
             continue

@@ -262,6 +262,9 @@ def test_labels_add_human_rows_and_corrections_replace_projections(episodes, tmp
     _insert_label(con, i2, 60.0, 45.0, "human")
     i3 = _insert_item(con, kind="image", image_path="missing.png", image_sha256=sha)
     _insert_label(con, i3, 60.0, 45.0, "human")
+    (tmp_path / "secret.png").write_bytes((images / "mug.png").read_bytes())
+    i4 = _insert_item(con, kind="image", image_path="../secret.png", image_sha256=sha)
+    _insert_label(con, i4, 60.0, 45.0, "human")
     con.close()
 
     report = build_dataset(episodes, tmp_path / "ds", labels=store, images_dir=images, n_points=256, workers=1,
@@ -273,6 +276,7 @@ def test_labels_add_human_rows_and_corrections_replace_projections(episodes, tmp
     assert ("gone.mcap", "episode file not found in the episodes directory") in skips
     assert any(w == "changed.png" and r.startswith("image changed") for w, r in skips)
     assert any(w == "missing.png" and r.startswith("image file not found") for w, r in skips)
+    assert any(w == "../secret.png" and r.startswith("image path resolves outside") for w, r in skips)
     assert any(w == f"{GOOD[1]}.mcap" and r.startswith("superseded") for w, r in skips)
     assert any(w == f"{GOOD[2]}.mcap" and r.startswith("no 'front' frame near the labeled time") for w, r in skips)
 
