@@ -23,8 +23,6 @@ import json
 import logging
 import sys
 
-import torch
-
 
 def _size(text: str) -> tuple[int, int]:
     """'160x120' (width x height) -> (height, width)."""
@@ -93,6 +91,8 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    import torch  # after parsing: --help stays fast
+
     if args.threads > 0:
         torch.set_num_threads(args.threads)
     try:
