@@ -145,7 +145,10 @@ def episode_samples(ep: EpisodeReader, where: str, labels: Sequence[StoredLabel]
             res.label_skips.append(LabelSkip(lb.label_id, where, f"label is for episode {lb.episode_id!r} "
                                                                   f"but the file holds {meta.episode_id!r}"))
         elif lb.source == schema.SOURCE_CORRECTED:
-            if lb.step not in steps:
+            if lb.camera and lb.camera != meta.grounding_camera:
+                res.label_skips.append(LabelSkip(lb.label_id, where, f"corrected label on camera {lb.camera!r}; "
+                                                                      f"keypoints live in {meta.grounding_camera!r}"))
+            elif lb.step not in steps:
                 res.label_skips.append(LabelSkip(lb.label_id, where, f"corrected label for step {lb.step}, "
                                                                       f"which the episode does not have"))
             else:
