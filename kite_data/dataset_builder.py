@@ -28,13 +28,10 @@ episode's rows.
 
 from __future__ import annotations
 
-import hashlib
 import logging
 import multiprocessing as mp
-import os
 import shutil
 import statistics
-import uuid
 from collections import Counter, defaultdict
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
@@ -48,6 +45,7 @@ from tqdm import tqdm
 from kite_data import dataset_io as dio
 from kite_data import schema
 from kite_data.dataset_io import GroundingSample, SkippedEpisode, SourceEpisode
+from kite_data.dataset_output import RowGroupWriter, prepare_out_dir, sha256_file, swap_in, temp_dir_for
 from kite_data.episode_samples import BuildParams, LabelSkip, episode_samples
 from kite_data.labels import StoredLabel, read_labels
 from kite_data.mcap_reader import EpisodeReader
@@ -135,14 +133,6 @@ class _Outcome:
     label_skips: list[LabelSkip] = field(default_factory=list)
 
 
-def sha256_file(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 def _run_job(job: _Job) -> _Outcome:
     """Worker: one episode file -> part files; never raises (a failure is an outcome)."""
     out = _Outcome(rel=job.rel, status="skipped")
@@ -209,59 +199,6 @@ def _image_label_rows(labels: Sequence[StoredLabel], images_dir: Path | None,
             instruction=lb.instruction, skill=lb.skill, task="", u=lb.u, v=lb.v, in_frame=True, visible=True,
             source=schema.SOURCE_HUMAN, labeler=lb.labeler, step=0, frame_time_ns=0))
     return rows, skips
-
-
-class _RowGroupWriter:
-    """Appends tables to one Parquet file in row groups of exactly ``rows`` (last one shorter)."""
-
-    def __init__(self, path: Path, arrow_schema, rows: int) -> None:
-        self.path, self.rows, self.n = path, rows, 0
-        path.parent.mkdir(parents=True, exist_ok=True)
-        self._w = pq.ParquetWriter(path, arrow_schema, compression="zstd")
-        self._buf = []
-
-    def add(self, table) -> None:
-        import pyarrow as pa
-        self._buf.append(table)
-        if sum(t.num_rows for t in self._buf) >= self.rows:
-            t = pa.concat_tables(self._buf)
-            full = (t.num_rows // self.rows) * self.rows
-            self._w.write_table(t.slice(0, full), row_group_size=self.rows)
-            self._buf = [t.slice(full)] if full < t.num_rows else []
-            self.n += full
-
-    def close(self) -> int:
-        import pyarrow as pa
-        if self._buf:
-            t = pa.concat_tables(self._buf)
-            self._w.write_table(t, row_group_size=self.rows)
-            self.n += t.num_rows
-        self._w.close()
-        return self.n
-
-
-def prepare_out_dir(out_dir: Path) -> None:
-    """Refuse (ValueError) an existing ``out_dir`` that is not a KITE dataset: we only ever
-    replace our own output."""
-    if out_dir.exists() and (not out_dir.is_dir() or (any(out_dir.iterdir())
-                                                     and not (out_dir / schema.DATASET_MANIFEST).exists())):
-        raise ValueError(f"output {out_dir} exists and is not a KITE dataset (no {schema.DATASET_MANIFEST}); "
-                         "refusing to replace it")
-
-
-def temp_dir_for(out_dir: Path) -> Path:
-    """A fresh build directory next to ``out_dir`` (same filesystem, so renames are atomic)."""
-    return out_dir.with_name(f".{out_dir.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}")
-
-
-def swap_in(tmp: Path, out_dir: Path) -> None:
-    """Replace ``out_dir`` by ``tmp``: rename the old one away, the new one in, delete the old."""
-    old = out_dir.with_name(f".{out_dir.name}.old-{uuid.uuid4().hex[:8]}")
-    if out_dir.exists():
-        out_dir.rename(old)
-    tmp.rename(out_dir)
-    if old.exists():
-        shutil.rmtree(old)
 
 
 def build_dataset(episodes_dir: str | Path, out_dir: str | Path, *, labels: str | Path | None = None,
@@ -365,7 +302,7 @@ def _assemble(tmp: Path, out_dir: Path, outcomes: list[_Outcome], image_rows: li
     dio.write_grounding(image_part, image_rows)
     written: list[Path] = []
     for split in schema.SPLITS:
-        w = _RowGroupWriter(tmp / schema.DATASET_GROUNDING_DIR / f"{split}.parquet", dio.grounding_schema(),
+        w = RowGroupWriter(tmp / schema.DATASET_GROUNDING_DIR / f"{split}.parquet", dio.grounding_schema(),
                             dio.GROUNDING_ROW_GROUP)
         w.add(pq.read_table(image_part, filters=[(schema.GroundingColumns.SPLIT, "=", split)]))
         for o in built:
@@ -382,7 +319,7 @@ def _assemble(tmp: Path, out_dir: Path, outcomes: list[_Outcome], image_rows: li
             by_skill[skill] += 1
     for skill in schema.SKILLS:
         for split in schema.SPLITS:
-            w = _RowGroupWriter(tmp / schema.DATASET_SKILLS_DIR / skill / f"{split}.parquet", dio.skill_schema(),
+            w = RowGroupWriter(tmp / schema.DATASET_SKILLS_DIR / skill / f"{split}.parquet", dio.skill_schema(),
                                 dio.SKILL_ROW_GROUP)
             for o in built:
                 if o.split == split and skill in o.skill_parts:

@@ -41,7 +41,7 @@ from tqdm import tqdm
 
 from kite_data import dataset_io as dio
 from kite_data import schema
-from kite_data.dataset_builder import prepare_out_dir, sha256_file, swap_in, temp_dir_for
+from kite_data.dataset_output import prepare_out_dir, sha256_file, swap_in, temp_dir_for
 from kite_data.dataset_io import GroundingSample, SkippedEpisode
 from kite_data.splits import split_for_key
 
