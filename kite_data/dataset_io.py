@@ -315,10 +315,13 @@ def _iter_rows(folder: Path, split: str | None, extra_filter=None) -> Iterator[t
         expr = None if split is None else (pads.field(G.SPLIT) == split)
         if extra_filter is not None:
             expr = extra_filter if expr is None else (expr & extra_filter)
-        ds = pads.dataset(path, format="parquet")
-        for batch in ds.to_batches(filter=expr, batch_size=GROUNDING_ROW_GROUP):
-            for row in batch.to_pylist():
-                yield path, row
+        try:
+            batches = pads.dataset(path, format="parquet").to_batches(filter=expr, batch_size=GROUNDING_ROW_GROUP)
+            for batch in batches:
+                rows = batch.to_pylist()
+                yield from ((path, row) for row in rows)
+        except (pa.ArrowException, OSError) as e:
+            raise ValueError(f"{path}: unreadable Parquet file ({e})") from e
 
 
 def _grounding_sample(row: dict, path: Path, decode_depth: bool) -> GroundingSample:

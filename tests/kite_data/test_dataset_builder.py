@@ -309,6 +309,9 @@ def test_dataset_io_round_trip_and_version_check(tmp_path):
     assert np.array_equal(back.rgb, g.rgb) and back.visible is False and back.frame_time_ns == 7
     assert np.allclose(back.depth_m, np.round(g.depth_m * 1000) / 1000, atol=1e-6)
     assert dio.load_grounding(tmp_path, "train") == []
+    (tmp_path / "grounding" / "train.parquet").write_bytes(b"PAR1 truncated")
+    with pytest.raises(ValueError, match="train.parquet: unreadable Parquet file"):
+        dio.load_grounding(tmp_path)
     (tmp_path / "manifest.json").write_text(json.dumps({"schema_version": "9.0.0"}))
     with pytest.raises(ValueError, match="schema_version='9.0.0' is incompatible"):
         dio.read_manifest(tmp_path)
