@@ -12,6 +12,9 @@ Usage::
     # small clouds for a quick experiment; keep failed demos (success=false) in the skill rows
     kite-build-dataset episodes/ --out dataset_small/ --points 2048 --include-failed
 
+    # other episode-level split fractions (train, val, test)
+    kite-build-dataset episodes/ --out dataset/ --split-fractions 0.7,0.15,0.15
+
     # import KITE's grounding data: data/train/{images,keypoints,lang} (+ data/train_test/)
     kite-build-dataset import-kite data/train --out dataset_kite/ --out-of-image clip
 
@@ -85,9 +88,18 @@ def _build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--points", type=int, default=20000, help="points per fused cloud (default 20000)")
     ap.add_argument("--workers", type=int, default=2, help="worker processes (default 2; 1 = in-process)")
     ap.add_argument("--include-failed", action="store_true", help="keep failed demos (success=false)")
+    ap.add_argument("--split-fractions", default="0.8,0.1,0.1", metavar="TRAIN,VAL,TEST",
+                    help="episode-level split fractions (default 0.8,0.1,0.1; by a hash of the episode id)")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
     ap.add_argument("-v", "--verbose", action="store_true", help="log INFO messages")
     return ap
+
+
+def _fractions(text: str) -> tuple[float, ...]:
+    try:
+        return tuple(float(x) for x in text.split(","))
+    except ValueError as e:
+        raise ValueError(f"--split-fractions {text!r}: expected three numbers like 0.8,0.1,0.1") from e
 
 
 def _import_parser() -> argparse.ArgumentParser:
@@ -119,7 +131,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 0 if rep.n_rows else 1
         report = build_dataset(args.episodes_dir, args.out, labels=args.labels, images_dir=args.images,
                                n_points=args.points, workers=args.workers, include_failed=args.include_failed,
-                               progress=not args.no_progress)
+                               split_fractions=_fractions(args.split_fractions), progress=not args.no_progress)
     except (FileNotFoundError, ValueError) as e:
         print(f"kite-build-dataset: error: {e}", file=sys.stderr)
         return 2

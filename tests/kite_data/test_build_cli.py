@@ -23,11 +23,11 @@ def test_build_prints_summary_and_writes_the_dataset(tmp_path):
     write_episode(eps / "b.mcap", "ep-b", task="pick_place")
     (eps / "garbage.mcap").write_bytes(b"\x00" * 64)
     out = tmp_path / "dataset"
-    res = _run(eps, "--out", out, "--points", 256, "--workers", 1, "--no-progress")
+    res = _run(eps, "--out", out, "--points", 256, "--workers", 1, "--no-progress", "--split-fractions", "1,0,0")
     assert res.returncode == 0, res.stderr
     text = res.stdout
     assert "episodes: 2 built of 3 found, 1 skipped" in text
-    assert "grounding rows: 3" in text and "by source: projected 3" in text
+    assert "grounding rows: 3  (train 3, val 0, test 0)" in text and "by source: projected 3" in text
     assert "keypoints projected: 3, in frame 100.0%, visible 100.0%" in text
     assert "skipped garbage.mcap: EpisodeReadError" in text
     assert f"wrote {out}" in text
@@ -51,3 +51,5 @@ def test_exit_codes_when_nothing_builds_and_on_bad_input(tmp_path):
     assert res.returncode == 2 and "label store not found" in res.stderr
     res = _run(tmp_path / "missing", "--out", tmp_path / "ds")
     assert res.returncode == 2 and "episodes directory not found" in res.stderr
+    res = _run(eps, "--out", tmp_path / "ds", "--split-fractions", "0.5,0.6,0.1")
+    assert res.returncode == 2 and "must be 3 non-negative numbers summing to 1" in res.stderr
