@@ -91,10 +91,11 @@ class SimCamera:
         renderer = (pybullet.ER_BULLET_HARDWARE_OPENGL if self.world.renderer == "egl"
                     else pybullet.ER_TINY_RENDERER)
         args = dict(shadow=int(self.shadows), flags=flags, renderer=renderer)
-        if self.world.renderer == "egl" and not self.world._egl_rendered:
-            with quiet_c_output():  # the plugin prints its GL vendor on the first render
+        if self.world.renderer == "egl":
+            # The plugin printf()s its GL vendor on early renders (the 2nd, measured); a few
+            # syscalls per render is nothing next to the render itself.
+            with quiet_c_output((1,)):
                 out = p.getCameraImage(self.width, self.height, self._view, self._proj, **args)
-            self.world._egl_rendered = True
         else:
             out = p.getCameraImage(self.width, self.height, self._view, self._proj, **args)
         _, _, rgba, zbuf, seg = out

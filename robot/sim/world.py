@@ -127,7 +127,6 @@ class SimWorld:
         self._dt = Fraction(config.timestep).limit_denominator(1_000_000)
         self._tick_period = 1 / Fraction(config.control_rate_hz).limit_denominator(1_000_000)
         self._egl_plugin = -1
-        self._egl_rendered = False  # first EGL render prints; camera.py silences it
         self.renderer = "tiny"
         if config.use_egl and _live_egl_worlds:
             log.warning("another SimWorld in this process already uses EGL; this one renders "
