@@ -172,8 +172,8 @@ class SimWorld:
         try:
             with quiet_c_output():
                 self.p.disconnect()
-            _live_egl_worlds.discard(id(self))
         finally:
+            _live_egl_worlds.discard(id(self))
             shutil.rmtree(self._tmpdir, ignore_errors=True)
 
     def __del__(self) -> None:  # a forgotten world must not leak a client
