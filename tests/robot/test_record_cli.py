@@ -86,7 +86,7 @@ def test_cli_records_episodes_and_prints_summary(tmp_path):
     out = tmp_path / "eps"
     proc = _kite_record(["sim", "--skill", "open", "--episodes", "2", "--seed", "10", "--tier",
                          "2", "--out", str(out), "--resolution", "160x120", "--stream-rate", "1",
-                         "--jpeg-quality", "80"], tmp_path)
+                         "--jpeg-quality", "80", "--workers", "2"], tmp_path)
     assert proc.returncode == 0, proc.stderr[-2000:]
     files = sorted(p.name for p in out.iterdir())
     assert files == ["open-t2-s000010.mcap", "open-t2-s000011.mcap"]
