@@ -9,7 +9,8 @@ Layout (world frame = PyBullet world, z up, metres; the Panda base stands on the
   the workspace in front of the robot, so every handle is reached with a horizontal grasp
   pointing +y and a pulled drawer stays clear of the objects;
 * objects are placed by rejection sampling on oriented-rectangle footprints in
-  x in [0.24, 0.74], y in [-0.46, -0.03] within 0.74 m of the base (the strip a pulled drawer never sweeps);
+  x in [0.24, 0.74], y in [-0.46, -0.03] within 0.74 m of the base (the strip a pulled drawer never
+  sweeps); open/close scenes also keep a corridor in front of the handles free for the hand;
 * camera "front" (the grounding camera) looks from the far end of the table back at the robot,
   so the arm at home is *behind* the objects and the cabinet fronts face the camera; "left" and
   "right" add views for point-cloud fusion.
@@ -50,6 +51,9 @@ REACH_M = 0.74  # top-down grasps stay within this xy distance of the robot base
 CABINET_FRONT_XY = (0.50, 0.22)
 DRAWER_FRICTION_N = 2.0  # velocity motor force: ~2 N of friction (default motors lock drawers)
 TASKS_WITH_PLACE = ("place", "pick_place")
+#: open/close scenes keep objects out of this box in front of the handles (world-axis aligned).
+DRAWER_CORRIDOR_HALF_WIDTH_M = 0.14
+DRAWER_CORRIDOR_LENGTH_M = 0.40
 _CAMERA_VIEWS = {
     # name: (eye, target)
     "front": ((0.98, -0.52, 1.15), (0.46, -0.04, 0.72)),
@@ -301,6 +305,12 @@ class Workcell:
         + 7 mm); None when a required object (the target, or the bowl of a bowl task) finds no room."""
         (x0, x1), (y0, y1) = OBJECT_REGION
         placed: list[_Footprint] = []
+        if self.config.task in ("open", "close"):
+            # Keep the corridor the hand sweeps in front of the drawers clear (the hand spans
+            # +-106 mm vertically, so at the bottom handle it reaches down to the table).
+            h = np.array([self.handle_world_position(d) for d in self.cabinet.drawers]).mean(axis=0)
+            half = np.array([DRAWER_CORRIDOR_HALF_WIDTH_M, DRAWER_CORRIDOR_LENGTH_M / 2])
+            placed.append(_Footprint(np.array([h[0], h[1] - half[1]]), 0.0, half))
         out = []
         for spec, role in specs:
             he = np.asarray(spec.half_extents, dtype=np.float64)[:2] + 0.007
