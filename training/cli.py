@@ -93,6 +93,7 @@ def main(argv: list[str] | None = None) -> int:
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     import torch  # after parsing: --help stays fast
 
+    torch.set_flush_denormal(True)
     if args.threads > 0:
         torch.set_num_threads(args.threads)
     try:

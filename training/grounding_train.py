@@ -12,6 +12,9 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import math
+import os
+import textwrap
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,7 +29,6 @@ from training.distributed import (barrier, cleanup, init_distributed, make_sampl
                                   wrap_model)
 from training.grounding_data import GroundingAugment, GroundingTorchDataset, resolve_depth_mode
 from training.grounding_model import GroundingModelConfig, TwoStreamGroundingNet, grounding_loss
-from training.grounding_viz import save_prediction_grid
 from training.heatmaps import decode_argmax, decode_soft_argmax, gaussian_targets, pixel_error_summary, pixel_errors
 from training.metrics_log import MetricsLog
 from training.text_encoders import build_text_encoder
@@ -62,6 +64,46 @@ class GroundingRunResult:
 
 def _to_native(uv: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
     return (uv + 0.5) * scale - 0.5
+
+
+@torch.no_grad()
+def save_prediction_grid(model, dataset, out_png: str | Path, device: torch.device, n: int = 8) -> Path:
+    """First ``n`` items of ``dataset`` (a GroundingTorchDataset without augmentation): image,
+    heatmap overlay, predicted keypoint (red x), true keypoint (green o), instruction, error."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    n = max(1, min(n, len(dataset)))
+    cols = min(4, n)
+    rows = math.ceil(n / cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(3.4 * cols, 3.2 * rows), squeeze=False)
+    model.eval()
+    for k, ax in enumerate(axes.flat):
+        ax.axis("off")
+        if k >= n:
+            continue
+        item = dataset[k]
+        logits = model(item["rgb"][None].to(device), item["depth"][None].to(device), item["text"][None].to(device)).cpu()
+        pred = decode_soft_argmax(logits)[0]
+        heat = torch.sigmoid(logits[0]).numpy()
+        true = item["uv"]
+        scale = item["native_scale"]
+        err = float(torch.linalg.vector_norm((pred - true) * scale))
+        ax.imshow(dataset.rgb[k])
+        ax.imshow(heat, cmap="jet", alpha=0.45, vmin=0.0, vmax=max(1e-6, float(heat.max())))
+        ax.plot([float(true[0])], [float(true[1])], "o", mfc="none", mec="lime", ms=9, mew=2)
+        ax.plot([float(pred[0])], [float(pred[1])], "x", c="red", ms=9, mew=2)
+        title = "\n".join(textwrap.wrap(dataset.instructions[k], 32)[:2])
+        ax.set_title(f"{title}\nerr {err:.1f} px", fontsize=7)
+    fig.tight_layout()
+    out_png = Path(out_png)
+    tmp = out_png.with_name(out_png.stem + ".tmp.png")
+    fig.savefig(tmp, dpi=80)
+    plt.close(fig)
+    os.replace(tmp, out_png)
+    return out_png
 
 
 @torch.no_grad()
@@ -162,7 +204,7 @@ def train_grounding(dataset_dir: str | Path, run_dir: str | Path, model_cfg: Gro
             opt.step()
             total += loss.detach().item() * len(b["uv"])
             count += len(b["uv"])
-            bar.set_postfix(loss=f"{float(loss):.4f}")
+            bar.set_postfix(loss=f"{loss.item():.4f}")
         if ctx.is_main:
             metrics, _ = evaluate_grounding(unwrap(net), eval_ds, ctx.device)
             metrics_log.log({"epoch": epoch, "split": "train", "loss": total / max(count, 1)})

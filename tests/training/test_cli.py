@@ -12,7 +12,7 @@ import cv2
 import numpy as np
 import pytest
 
-from kite_data.dataset_io import load_skill, manifest_hash
+from kite_data.dataset_io import load_grounding, load_skill, manifest_hash
 from tests.training.synthetic_scenes import camera, render_scene
 from training import checkpoints as ckpt
 from training.cli import main
@@ -131,3 +131,16 @@ def test_grounding_cli_on_imported_kite_folder_without_depth(tmp_path, capsys):
                  "--width", "8", "--depth", "rgbd", "--no-progress"]) == 0
     cfg2 = json.loads((run2 / "config.json").read_text())
     assert cfg2["model"]["depth_mode"] == "rgbd" and cfg2["dataset"]["depth_zero_filled"] > 0
+
+
+def test_grounding_cli_with_local_clip_encoders(synthetic_dataset, tiny_clip_dir, tmp_path):
+    run = tmp_path / "g_clip"
+    assert main(["grounding", "--data", str(synthetic_dataset), "--out", str(run), "--epochs", "1", "--resolution",
+                 "80x64", "--width", "8", "--image-encoder", "clip", "--text-encoder", "clip", "--clip-dir",
+                 str(tiny_clip_dir), "--no-progress"]) == 0
+    cfg = _check_common(run, synthetic_dataset, "grounding", 1)
+    assert cfg["model"]["image_encoder"] == "clip" and cfg["model"]["text_dim"] == 24
+    pred = ckpt.load_grounding_model(run)
+    assert pred.mean == (0.5, 0.5, 0.5)  # the checkpoint's own preprocessing statistics
+    s = load_grounding(synthetic_dataset, "val")[0]
+    assert pred.predict(s.rgb, s.depth_m, s.instruction).heatmap.shape == (64, 80)

@@ -28,10 +28,9 @@ from training.grounding_model import GroundingModelConfig, TwoStreamGroundingNet
 from training.grounding_train import evaluate_grounding
 from training.heatmaps import gaussian_targets
 from training.pointnet2_model import PointNet2Config, PointNet2Seg, compute_sampling
-from training.rotations import average_quaternions
 from training.skill_data import SkillDataConfig, SkillTorchDataset
 from training.skill_train import evaluate_skill
-from training.waypoint_decoding import waypoint_loss
+from training.waypoint_decoding import average_quaternions, waypoint_loss
 
 
 def test_grounding_overfits_real_sim_samples(sim_dataset, minilm_encoder):

@@ -10,9 +10,9 @@ import torch
 from kite_data.dataset_io import load_skill
 from kite_data.geometry import project_world, quat_angle
 from kite_data.keypoints import keypoint_mask, keypoint_region_points
-from training.rotations import average_quaternions, matrix_to_rot6d, quat_to_matrix_t, rotation_loss
 from training.skill_data import SkillDataConfig, SkillTorchDataset, make_point_inputs
-from training.waypoint_decoding import decode_waypoints, point_labels, waypoint_loss
+from training.waypoint_decoding import (average_quaternions, decode_waypoints, matrix_to_rot6d, point_labels,
+                                        quat_to_matrix_t, rotation_loss, waypoint_loss)
 
 
 @pytest.fixture(scope="module")
