@@ -110,3 +110,27 @@ def test_cli_rejects_bad_arguments(tmp_path):
                          str(tmp_path / "missing.jsonl")], tmp_path)
     assert proc.returncode == 2 and "missing.jsonl" in proc.stderr
     assert not list(tmp_path.glob("*.mcap"))
+
+
+@pytest.mark.slow
+def test_same_seed_records_the_same_episode(recorded, tmp_path):
+    """Re-recording a seed gives the same messages (file bytes may differ: chunk boundaries
+    follow the writer's wall-clock flushes)."""
+    out, results = recorded
+    again = record_episode(SceneConfig(seed=SEEDS["pick"], task="pick", tier=1, resolution=RES),
+                           tmp_path, writer_options=WriterOptions(jpeg_quality=85), stream_rate_hz=0.5)
+    with EpisodeReader(results["pick"].path) as a, EpisodeReader(again.path) as b:
+        assert a.meta == b.meta and a.instruction() == b.instruction()
+        wa, wb = a.waypoints(), b.waypoints()
+        assert [(w.stamp_ns, w.observation_ns, w.target) for w in wa] == \
+               [(w.stamp_ns, w.observation_ns, w.target) for w in wb]
+        for x, y in zip(wa, wb):
+            np.testing.assert_array_equal(x.pose.position, y.pose.position)
+        sa, sb = list(a.robot_states()), list(b.robot_states())
+        assert [s.stamp_ns for s in sa] == [s.stamp_ns for s in sb]
+        np.testing.assert_array_equal(np.array([s.joint_positions for s in sa]),
+                                      np.array([s.joint_positions for s in sb]))
+        t = wa[0].observation_ns
+        fa, fb = a.frame_at("front", t), b.frame_at("front", t)
+        np.testing.assert_array_equal(fa.rgb, fb.rgb)
+        np.testing.assert_array_equal(fa.depth_m, fb.depth_m)
