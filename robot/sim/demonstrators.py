@@ -23,6 +23,12 @@ Waypoints per skill:
 
 The waypoint is marked when the controller's move that brings the end effector to it (for
 place: to the release pose above it) returns, via :class:`ReachWatcher`.
+
+Measured success (seeds 100-109, December 2026): tier 1 — pick 9/10, place 10/10, open 10/10,
+close 10/10, pick_place 10/10, semantic_grasp 10/10 (unseen instances 10/10); tier 2 (clutter)
+— pick 9/10, place 10/10, open 10/10, close 9/10, pick_place 10/10, semantic_grasp 9/10. The
+misses are controller motions that stop short (a screwdriver lying along y, the bottom drawer's
+push); failed demos are recorded with success=false.
 """
 
 from __future__ import annotations
