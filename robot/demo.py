@@ -28,6 +28,7 @@ from kite_data.build_cli import format_build_report
 from kite_data.dataset_builder import build_dataset
 from kite_data.mcap_writer import WriterOptions
 from kite_data.schema import TASKS
+from robot.record_cli import parse_resolution
 from robot.sim.episode import record_batch
 from robot.sim.scene import SceneConfig
 
@@ -80,23 +81,16 @@ STAGES: list[tuple[str, Stage]] = [
 """(name, stage) in execution order; later stages (train, eval) append here."""
 
 
-def _resolution(text: str) -> tuple[int, int]:
-    try:
-        w, h = (int(v) for v in text.lower().split("x"))
-    except ValueError as e:
-        raise argparse.ArgumentTypeError(f"--resolution must look like 320x240, got {text!r}") from e
-    return w, h
-
-
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m robot.demo", description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, default=Path("runs/demo"), help="run directory")
     ap.add_argument("--episodes-per-task", type=int, default=4, help="seeds 0..N-1 per task")
-    ap.add_argument("--resolution", type=_resolution, default=(320, 240), help="WxH (320x240)")
+    ap.add_argument("--resolution", type=parse_resolution, default=(320, 240), help="WxH (320x240)")
     ap.add_argument("--tier", type=int, default=1, choices=(1, 2, 3))
     ap.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
     ap.add_argument("--points", type=int, default=8192, help="points per fused cloud")
+    ap.add_argument("--tasks", default=",".join(TASKS), help=f"comma-separated subset of {TASKS}")
     ap.add_argument("--stages", default=",".join(n for n, _ in STAGES),
                     help=f"comma-separated subset of {[n for n, _ in STAGES]}")
     ap.add_argument("-v", "--verbose", action="store_true")
@@ -108,13 +102,19 @@ def main(argv: list[str] | None = None) -> int:
     if unknown := [s for s in wanted if s not in known]:
         print(f"robot.demo: unknown stage(s) {unknown}; stages: {list(known)}", file=sys.stderr)
         return 2
+    tasks = tuple(t.strip() for t in args.tasks.split(",") if t.strip())
+    bad = [t for t in tasks if t not in TASKS]
+    if bad or not tasks:
+        print(f"robot.demo: --tasks {args.tasks!r}: {f'unknown {bad}' if bad else 'empty'}; "
+              f"tasks: {TASKS}", file=sys.stderr)
+        return 2
     if args.episodes_per_task < 1:
         print(f"robot.demo: --episodes-per-task must be >= 1, got {args.episodes_per_task}",
               file=sys.stderr)
         return 2
     run = DemoRun(out=args.out, episodes_per_task=args.episodes_per_task,
                   resolution=args.resolution, tier=args.tier, workers=max(1, args.workers),
-                  n_points=args.points)
+                  n_points=args.points, tasks=tasks)
     report: list[str] = []
     for name, stage in STAGES:
         if name not in wanted:

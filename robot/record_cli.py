@@ -29,7 +29,7 @@ from robot.sim.scene import SceneConfig
 REAL_BACKENDS = ("franka",)
 
 
-def _resolution(text: str) -> tuple[int, int]:
+def parse_resolution(text: str) -> tuple[int, int]:
     try:
         w, h = (int(v) for v in text.lower().split("x"))
     except ValueError as e:
@@ -50,7 +50,7 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--seed", type=int, default=0, help="first seed (default 0)")
     sim.add_argument("--tier", type=int, default=1, choices=(1, 2, 3), help="scene/language tier")
     sim.add_argument("--out", type=Path, required=True, help="output directory for *.mcap")
-    sim.add_argument("--resolution", type=_resolution, default=(640, 480), help="WxH (640x480)")
+    sim.add_argument("--resolution", type=parse_resolution, default=(640, 480), help="WxH (640x480)")
     sim.add_argument("--templates", type=Path, default=None,
                      help="extra instruction templates (JSON Lines)")
     sim.add_argument("--jpeg-quality", type=int, default=90, help="colour JPEG quality 1-100")

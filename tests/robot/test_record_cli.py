@@ -134,3 +134,24 @@ def test_same_seed_records_the_same_episode(recorded, tmp_path):
         fa, fb = a.frame_at("front", t), b.frame_at("front", t)
         np.testing.assert_array_equal(fa.rgb, fb.rgb)
         np.testing.assert_array_equal(fa.depth_m, fb.depth_m)
+
+
+@pytest.mark.slow
+def test_demo_records_and_builds(tmp_path):
+    """``python -m robot.demo`` (what ``make demo`` runs), cut down to two tasks."""
+    out = tmp_path / "run"
+    proc = subprocess.run([sys.executable, "-m", "robot.demo", "--out", str(out), "--tasks",
+                           "pick,open", "--episodes-per-task", "1", "--resolution", "160x120",
+                           "--workers", "1", "--points", "512"], capture_output=True, text=True,
+                          timeout=600, env=dict(os.environ, OMP_NUM_THREADS="1"), cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert sorted(p.name for p in (out / "episodes").iterdir()) == ["open-t1-s000000.mcap",
+                                                                    "pick-t1-s000000.mcap"]
+    assert (out / "dataset" / "manifest.json").is_file()
+    assert list((out / "dataset" / "skills" / "pick").glob("*.parquet"))
+    for line in ("== record", "== build", "episodes: 2 built of 2 found", "keypoints projected: 2",
+                 str(out / "dataset")):
+        assert line in proc.stdout, proc.stdout
+    bad = subprocess.run([sys.executable, "-m", "robot.demo", "--out", str(out), "--tasks", "juggle"],
+                         capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert bad.returncode == 2 and "juggle" in bad.stderr
