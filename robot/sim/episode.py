@@ -84,9 +84,10 @@ class EpisodeResult:
     frames: int
 
 
-def episode_id_for(task: str, tier: int, seed: int) -> str:
-    """Deterministic id, also the file stem: ``pick-t1-s000042``."""
-    return f"{task}-t{tier}-s{seed:06d}"
+def episode_id_for(task: str, tier: int, seed: int, unseen: bool = False) -> str:
+    """Deterministic id, also the file stem: ``pick-t1-s000042`` (``...-unseen`` for scenes
+    with held-out semantic instances, so they never collide with the seen ones)."""
+    return f"{task}-t{tier}-s{seed:06d}" + ("-unseen" if unseen else "")
 
 
 def run_recorded_demo(robot: Robot, recorder: EpisodeRecorder, teacher: Teacher,
@@ -145,7 +146,7 @@ def record_episode(config, out_dir: Path, *, templates=None,
     t0 = time.perf_counter()
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    eid = episode_id_for(config.task, config.tier, config.seed)
+    eid = episode_id_for(config.task, config.tier, config.seed, config.unseen)
     with Workcell(config) as cell:
         teacher = ScriptedDemonstrator(cell, waypoint_offset=waypoint_offset)
         text = instruction_text(cell, make_instruction, templates)
@@ -237,7 +238,7 @@ def _record_one(args) -> tuple[EpisodeResult | None, str, str]:
     config, out_dir, templates_file, writer_options, stream_rate_hz = args
     from robot.instructions import load_templates
 
-    eid = episode_id_for(config.task, config.tier, config.seed)
+    eid = episode_id_for(config.task, config.tier, config.seed, config.unseen)
     try:
         templates = load_templates(templates_file)
         return record_episode(config, out_dir, templates=templates, writer_options=writer_options,
