@@ -132,8 +132,10 @@ class AnnotatorApp:
     def _disconnect(self, client: viser.ClientHandle) -> None:
         with self._clients_lock:
             self._gone.add(client.client_id)
-            self.uis.pop(client.client_id, None)
+            ui = self.uis.pop(client.client_id, None)
             self.session.leave(client.client_id)
+        if ui is not None:
+            ui.close()
 
     # ------------------------------------------------------------------ shared services
 
@@ -225,8 +227,8 @@ def initial_view(which: str, aspect: float = 4 / 3, gap: float = 0.25, canvas_as
 
 
 def _guarded(method):
-    """Serialise a client's callbacks (viser runs sync callbacks in a pool, possibly out of
-    order), ignore echoes of server-side assignments, and turn errors into notifications."""
+    """Run a client's handler under its lock (the test and prefetch threads touch the UI
+    too), ignore echoes of server-side assignments, and turn errors into notifications."""
 
     @functools.wraps(method)
     def run(self: "ClientUI", *args):
@@ -261,9 +263,47 @@ class ClientUI:
         self.cloud = None
         self.placement: overlay.CloudPlacement | None = None
         self.dragging: int | None = None
+        self.last_click: tuple[float, float] | None = None  # pixel of the last click ray (debugging)
+        self.clicks = 0  # image clicks received from this tab
         self.home: tuple[tuple, tuple] | None = None  # camera (position, look_at) last fitted
+        self.home_canvas: tuple[int, int] | None = None  # canvas size (CSS px) it was fitted to
+        self.home_view = "Both"
+        # One worker per tab, fed by async callbacks in message order: viser runs sync
+        # callbacks in a shared pool where a text edit could otherwise run after the "Next"
+        # that followed it (and land on the next item), or a drag update after its end.
+        self._serial = ThreadPoolExecutor(1, thread_name_prefix=f"kite-client-{self.cid}")
+        client.camera.on_update(self._in_order(self._on_camera))
         self.session.join(self.cid)
         self._build_gui()
+
+    def _in_order(self, handler):
+        async def enqueue(event) -> None:
+            if getattr(event, "client", "n/a") is None:
+                return  # our own `handle.value = ...` calls the update callbacks too
+            try:
+                self._serial.submit(handler, event)
+            except RuntimeError:  # the tab disconnected; its worker is shut down
+                pass
+
+        return enqueue
+
+    def close(self) -> None:
+        self._serial.shutdown(wait=False, cancel_futures=True)
+
+    def _canvas(self) -> tuple[int, int] | None:
+        try:
+            return int(self.client.camera.image_width), int(self.client.camera.image_height)
+        except AssertionError:  # no camera report yet
+            return None
+
+    @_guarded
+    def _on_camera(self, camera) -> None:
+        """Re-fit when the canvas changes size (the panel docks after the first camera report,
+        the window is resized) while the camera still sits where we put it."""
+        if self.home is None or self._canvas() in (None, self.home_canvas):
+            return
+        if np.allclose(self.client.camera.position, self.home[0], atol=1e-3):
+            self.fit_view(self.home_view)
 
     # ------------------------------------------------------------------ layout
 
@@ -281,24 +321,24 @@ class ClientUI:
         self.buttons, self.commands = {}, {}
         for label, key, hint in ACTIONS:
             b = gui.add_button(label, hint=f"{hint} [{key}]")
-            b.on_click(functools.partial(self._action, label))
+            b.on_click(self._in_order(functools.partial(self._action, label)))
             self.buttons[label] = b
             cmd = gui.add_command(label, description=hint, hotkey=key)
-            cmd.on_trigger(functools.partial(self._action, label))
+            cmd.on_trigger(self._in_order(functools.partial(self._action, label)))
             self.commands[label] = cmd
         self.view_buttons = gui.add_button_group("View", ("Both", "Image", "3D"))
-        self.view_buttons.on_click(self._on_view)
+        self.view_buttons.on_click(self._in_order(self._on_view))
         with gui.add_folder("Settings", expand_by_default=False):
             self.labeler = gui.add_text("Labeler", self.app.labeler)
         problems = self.app.problems_markdown()
         if problems:
             with gui.add_folder("Problems"):
                 gui.add_markdown(problems)
-        self.pair.on_update(self._on_pair)
-        self.instruction.on_update(self._on_instruction)
-        self.skill.on_update(self._on_skill)
-        self.radius.on_update(self._on_radius)
-        self.labeler.on_update(self._on_labeler)
+        self.pair.on_update(self._in_order(self._on_pair))
+        self.instruction.on_update(self._in_order(self._on_instruction))
+        self.skill.on_update(self._in_order(self._on_skill))
+        self.radius.on_update(self._in_order(self._on_radius))
+        self.labeler.on_update(self._in_order(self._on_labeler))
 
     # ------------------------------------------------------------------ showing
 
@@ -346,7 +386,7 @@ class ClientUI:
         self.plane = plane
         self.image = self.client.scene.add_image(IMAGE_NODE, rgb, plane.render_width, plane.render_height,
                                                  format="jpeg", jpeg_quality=92)
-        self.image.on_click(self._on_image_click)
+        self.image.on_click(self._in_order(self._on_image_click))
 
     def refresh(self, *, fields: bool = False) -> None:
         """Redraw overlay, markers, mask and texts from the session's drafts."""
@@ -368,7 +408,7 @@ class ClientUI:
             if i not in self.markers:
                 h = self.client.scene.add_icosphere(f"{IMAGE_NODE}/kp{i}", radius=MARKER_RADIUS, color=colour,
                                                     position=(x, y, -0.004))
-                h.on_drag(functools.partial(self._on_drag, i))
+                h.on_drag(self._in_order(functools.partial(self._on_drag, i)))
                 self.markers[i] = h
             elif self.dragging != i:
                 self.markers[i].position = (x, y, -0.004)
@@ -411,7 +451,10 @@ class ClientUI:
         if self.plane is None or self.item is None:
             return
         uv = self.plane.ray_to_pixel(event.ray_origin, event.ray_direction)
+        self.last_click = uv
+        self.clicks += 1
         if uv is None or not self.plane.contains(*uv):
+            log.debug("client %s: click outside the image (%s)", self.cid, uv)
             return
         self.app.commit(self.session.place(self.cid, *uv), self._labeler())
         self.app.metrics["click_to_stored_s"].append(time.perf_counter() - t0)
@@ -480,6 +523,8 @@ class ClientUI:
             canvas = 1.6
         position, look_at = initial_view(which, aspect, canvas_aspect=canvas, fov=FOV)
         self.home = (position, look_at)
+        self.home_canvas = self._canvas()
+        self.home_view = which
         with self.client.atomic():
             self.client.camera.up_direction = (0.0, -1.0, 0.0)
             self.client.camera.position = position

@@ -8,7 +8,7 @@ the episodes + this store into a dataset with the human/corrected labels."""
 from __future__ import annotations
 
 import os
-import shutil
+import tempfile
 import time
 from pathlib import Path
 
@@ -63,6 +63,7 @@ def _finish_tab(app, page):
             try:
                 cam = ui.client.camera
                 if (ui.home is not None and abs(cam.image_width - box["width"]) < 1.5
+                        and ui.home_canvas == (cam.image_width, cam.image_height)  # fitted to this canvas
                         and np.allclose(cam.position, ui.home[0], atol=1e-3)
                         and np.allclose(cam.look_at, ui.home[1], atol=1e-3) and ui.image is not None):
                     wxyz = np.asarray(cam.wxyz)
@@ -79,9 +80,32 @@ def _finish_tab(app, page):
     return ui
 
 
+def _front(page) -> None:
+    """Bring a tab forward and wait until it renders again: a headless page that is not in
+    front pauses requestAnimationFrame, and viser turns pointer events into scene clicks in
+    its render loop, so a click sent to a paused tab is lost."""
+    page.bring_to_front()
+    page.evaluate("() => new Promise(r => requestAnimationFrame(() => requestAnimationFrame(r)))")
+
+
 def _pixel_xy(page, ui, u, v, z=0.0):
     x, y = ui.plane.pixel_to_local(u, v)
     return _screen_xy(page, ui.client.camera, (x, y, z))
+
+
+def _click_pixel(page, ui, u, v) -> None:
+    """Click image pixel (u, v) and wait until the server saw the click (screenshot if not)."""
+    before = ui.clicks
+    x, y = _pixel_xy(page, ui, u, v)
+    page.mouse.move(x, y)
+    page.mouse.click(x, y)
+    try:
+        wait_until(lambda: ui.clicks > before, timeout=10)
+    except TimeoutError:
+        shot = Path(os.environ.get("KITE_TEST_ARTIFACTS") or tempfile.gettempdir()) / "annotator_e2e_lost_click.png"
+        page.screenshot(path=str(shot))
+        pytest.fail(f"the click on pixel ({u}, {v}) at page ({x:.0f}, {y:.0f}) never reached the server; "
+                    f"last click seen {ui.last_click}; screenshot {shot}")
 
 
 def _label_of(path, item_id):
@@ -117,10 +141,16 @@ def test_two_browsers_label_without_collision(workspace, tmp_path):
 
             # Both tabs click at once; each label lands on that tab's item at the clicked pixel.
             target_a, target_b = (30.0, 90.0), (120.0, 20.0)
-            a.mouse.click(*_pixel_xy(a, ua, *target_a))
-            b.mouse.click(*_pixel_xy(b, ub, *target_b))
-            ra = wait_until(lambda: _label_of(workspace.labels, item_a.item_id), timeout=10)
-            rb = wait_until(lambda: _label_of(workspace.labels, item_b.item_id), timeout=10)
+            _front(a)
+            _click_pixel(a, ua, *target_a)
+            _front(b)
+            _click_pixel(b, ub, *target_b)
+            try:
+                ra = wait_until(lambda: _label_of(workspace.labels, item_a.item_id), timeout=10)
+                rb = wait_until(lambda: _label_of(workspace.labels, item_b.item_id), timeout=10)
+            except TimeoutError:
+                pytest.fail(f"click not stored; server saw a: {ua.last_click}, b: {ub.last_click}; cameras "
+                            f"a {ua.client.camera.position} b {ub.client.camera.position} homes {ua.home} {ub.home}")
             err_click = np.hypot(ra.u - target_a[0], ra.v - target_a[1])
             assert err_click < 1.0, f"click stored at ({ra.u:.2f}, {ra.v:.2f}), target {target_a}"
             assert np.hypot(rb.u - target_b[0], rb.v - target_b[1]) < 1.0
@@ -128,6 +158,7 @@ def test_two_browsers_label_without_collision(workspace, tmp_path):
             lap("two clicks stored")
 
             # Tab a drags its marker to a new target.
+            _front(a)
             target_drag = (100.0, 70.0)
             x0, y0 = _pixel_xy(a, ua, ra.u, ra.v, z=-0.004)
             x1, y1 = _pixel_xy(a, ua, *target_drag)
@@ -151,6 +182,7 @@ def test_two_browsers_label_without_collision(workspace, tmp_path):
             a.screenshot(path=str(shot))
             print(f"annotator e2e screenshot: {shot}")
             a.get_by_role("button", name="Accept").click()
+            _front(b)
             wait_until(lambda: app.store.statuses()[item_a.item_id] == "labeled", timeout=10)
             # Tab b saves with the hotkey (blur the text field first: hotkeys skip inputs;
             # a click on the canvas corner would hit the axes gizmo and turn the camera).
@@ -164,8 +196,13 @@ def test_two_browsers_label_without_collision(workspace, tmp_path):
             item_h, target_h = ub.item, (40.0, 100.0)
             b.keyboard.press("k")
             wait_until(lambda: len(app.session.drafts(ub.cid)) == 2, timeout=10)
-            b.mouse.click(*_pixel_xy(b, ub, *target_h))
-            wait_until(lambda: app.session.drafts(ub.cid)[1].u is not None, timeout=10)
+            _click_pixel(b, ub, *target_h)
+            try:
+                wait_until(lambda: app.session.drafts(ub.cid)[1].u is not None, timeout=10)
+            except TimeoutError:
+                pytest.fail(f"human-pair click not placed; server saw {ub.last_click}, drafts "
+                            f"{app.session.drafts(ub.cid)}, camera {ub.client.camera.position} "
+                            f"{ub.client.camera.wxyz}, home {ub.home}")
             b.locator(f"xpath={INSTRUCTION_INPUT}").fill("the blue circle")
             rh = wait_until(lambda: next((r for r in read_labels(workspace.labels)
                                           if r.item_id == item_h.item_id and r.source == "human"), None), timeout=10)
