@@ -199,10 +199,14 @@ class LabelingSession:
         return list(self._items)
 
     def join(self, client: ClientId) -> int | None:
-        """Register a client and lease it the first unlabeled free item; returns its index."""
+        """Register a client and lease it the first unlabeled free item (when all are done,
+        the first free one, for review); returns its index, None if every item is taken."""
         with self._lock:
             self._clients.setdefault(client, _Client(undo=[]))
-            return self._move(client, self._first_unlabeled_for(client))
+            i = self._first_unlabeled_for(client)
+            if i is None:
+                i = self._scan(client, range(len(self._items)))
+            return self._move(client, i)
 
     def leave(self, client: ClientId) -> None:
         with self._lock:

@@ -168,3 +168,12 @@ def test_undo_refused_while_another_client_holds_the_item():
         s.undo("a")
     s.next("b")
     assert s.undo("a") == [SetStatus(10, "todo")]
+
+
+def test_join_when_everything_is_done_or_taken():
+    s = LabelingSession(_queue(2, 0), statuses={10: "labeled", 11: "rejected"})
+    assert s.join("a") == 0  # all done: open the first item for review
+    assert s.join("b") == 1
+    assert s.join("c") is None and s.current("c") is None  # every item is open elsewhere
+    s.leave("a")
+    assert s.next("c") == 0
