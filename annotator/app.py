@@ -315,7 +315,10 @@ class ClientUI:
         with gui.add_folder("Label"):
             self.pair = gui.add_dropdown("Pair", ("1",), initial_value="1")
             self.instruction = gui.add_text("Instruction", "")
-            self.skill = gui.add_dropdown("Skill", schema.SKILLS, initial_value=schema.SKILLS[0])
+            # The library's skills, plus any other skill label the recorded episodes carry.
+            extra = sorted({it.skill for it in self.session.items if it.skill} - set(schema.SKILLS))
+            self.skill = gui.add_dropdown("Skill", tuple(schema.SKILLS) + tuple(extra),
+                                          initial_value=schema.SKILLS[0])
             self.keypoint = gui.add_markdown("")
             self.radius = gui.add_slider("Mask radius px", 1.0, 40.0, 1.0, self.app.mask_radius_px)
         self.buttons, self.commands = {}, {}

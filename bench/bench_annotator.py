@@ -5,7 +5,8 @@ drives it over its websocket with an impersonated browser (tests/annotator/viser
 same messages Chromium sends; no rendering, so these are server + transport figures):
 
 * click-to-stored: a SceneNodeClickMessage on the image -> the label row is readable from
-  another SQLite connection (ray/plane pixel, session, one WAL transaction, commit).
+  another SQLite connection (ray/plane pixel, session, one WAL transaction, commit); and
+  click -> the redrawn overlay and re-coloured 3D mask have reached the browser.
   Baseline beside it: the same session + store work called in-process (no websocket).
 * save-to-next-ready: Accept (the hotkey's command message) -> the next item's GUI title
   arrives at the browser (image overlay, point cloud, mask and texts already sent before
@@ -54,16 +55,17 @@ def join(app: AnnotatorApp, br: FakeBrowser):
     return ui
 
 
-def bench_clicks_ws(app: AnnotatorApp, n: int, rng) -> list[float]:
+def bench_clicks_ws(app: AnnotatorApp, n: int, rng) -> tuple[list[float], list[float]]:
     br = FakeBrowser(app.port)
     try:
         ui = join(app, br)
         con = sqlite3.connect(f"file:{app.store.path}?mode=ro", uri=True)
-        out = []
+        out, shown = [], []
         for _ in range(n):
             u = float(rng.uniform(0, ui.plane.width - 1))
             v = float(rng.uniform(0, ui.plane.height - 1))
             x, y = ui.plane.pixel_to_local(u, v)
+            since = len(br.received)
             t0 = time.perf_counter()
             br.click_node("/image", ui.cid, (x, y, -2.0), (0.0, 0.0, 1.0))
 
@@ -74,9 +76,13 @@ def bench_clicks_ws(app: AnnotatorApp, n: int, rng) -> list[float]:
 
             wait_until(stored, timeout=10, interval=0.0002)
             out.append(time.perf_counter() - t0)
+            # ... and the redrawn image (marker + ring) plus the re-coloured mask reach the tab.
+            t1, _ = br.wait_for(lambda m: m.get("type") == "SceneNodeUpdateMessage" and m.get("name") == "/cloud",
+                                timeout=10, since=since)
+            shown.append(t1 - t0)
             time.sleep(0.01)
         con.close()
-        return out
+        return out, shown
     finally:
         br.close()
 
@@ -146,7 +152,7 @@ def main() -> int:
         app = AnnotatorApp(ws.episodes_dir, labels, port=0, n_points=args.points, prefetch=prefetch).start()
         try:
             if prefetch:
-                results["click_ws"] = bench_clicks_ws(app, args.clicks, rng)
+                results["click_ws"], results["click_shown"] = bench_clicks_ws(app, args.clicks, rng)
                 results["click_server"] = list(app.metrics["click_to_stored_s"])
             app.metrics["save_to_next_ready_s"].clear()
             results[f"accept_{prefetch}"] = bench_accepts(app, 2 * args.episodes - 2)
@@ -161,6 +167,7 @@ def main() -> int:
     print(f"  websocket, real app        {stats(results['click_ws'])}")
     print(f"  server handler only        {stats(results['click_server'])}")
     print(f"  baseline: in-process       {stats(results['click_inproc'])}   (session.place + store.apply)")
+    print(f"  click -> marker+mask sent  {stats(results['click_shown'])}   (overlay redraw, JPEG, mask)")
     print("save-to-next-ready (Accept sent -> next item's title received; image, cloud, mask sent before it)")
     print(f"  with prefetch (default)    {stats(results['accept_True'])}")
     print(f"  baseline: no prefetch      {stats(results['accept_False'])}")
