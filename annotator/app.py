@@ -205,8 +205,9 @@ class AnnotatorApp:
 
         lines = [f"- unreadable: `{u.path}` ({short(u.reason)})" for u in self.unreadable]
         lines += [f"- changed since queued: `{c.image_path}`" for c in self.changed_images]
+        unreadable = {u.path for u in self.unreadable}
         lines += [f"- no file any more (moved/deleted): `{r.episode_file or r.image_path}`"
-                  for _, r in self.orphans]
+                  for _, r in self.orphans if (r.episode_file or r.image_path) not in unreadable]
         return "\n".join(lines)
 
 
