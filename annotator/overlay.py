@@ -143,3 +143,19 @@ def highlight(rgb: np.ndarray, mask: np.ndarray) -> np.ndarray:
     if mask.size:
         out[mask] = MASKED
     return out
+
+
+def initial_view(which: str, aspect: float = 4 / 3, gap: float = 0.25, canvas_aspect: float = 1.6,
+                 fov: float = float(np.deg2rad(50.0)), margin: float = 1.08) -> tuple[tuple, tuple]:
+    """Camera (position, look_at) that fits the image, the cloud, or both into a canvas of
+    ``canvas_aspect`` (width / height) with vertical ``fov``. OpenCV axes: the camera looks
+    along +z at the image plane z = 0 (the cloud sits to the right of the image)."""
+    if which == "Image":
+        x, half_w, half_h = 0.0, aspect / 2, 0.5
+    elif which == "3D":
+        x, half_w, half_h = aspect + gap, aspect / 2 + 0.15, 0.65  # the cloud is turned: some depth
+    else:
+        x, half_w, half_h = (aspect + gap) / 2, aspect + gap / 2 + 0.1, 0.6
+    t = np.tan(fov / 2)
+    dist = margin * max(half_h / t, half_w / (t * max(canvas_aspect, 0.2)))
+    return (float(x), 0.0, -float(dist)), (float(x), 0.0, 0.0)

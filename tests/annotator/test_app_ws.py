@@ -105,7 +105,7 @@ def test_drag_undo_and_add_pair_on_an_image(app, workspace):
         # Add a second pair, then undo the drag: the first label goes back to (50, 60).
         br.gui_update(ui.buttons["Add pair"]._impl.uuid, True)
         wait_until(lambda: len(app.session.drafts(ui.cid)) == 2)
-        assert ui.pair.value == "2"
+        wait_until(lambda: ui.pair.value == "2")  # the new pair is selected in the GUI
         br.gui_update(ui.buttons["Undo"]._impl.uuid, True)  # undoes the add
         wait_until(lambda: len(app.session.drafts(ui.cid)) == 1)
         br.gui_update(ui.buttons["Undo"]._impl.uuid, True)  # undoes the drag

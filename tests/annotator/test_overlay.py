@@ -6,8 +6,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from annotator.app import initial_view
-from annotator.overlay import ImagePlane, Marker, display_scale, draw_overlay, highlight, place_cloud
+from annotator.overlay import ImagePlane, Marker, display_scale, draw_overlay, highlight, initial_view, place_cloud
 from tests.annotator.conftest import camera_calibrations
 
 sizes = st.tuples(st.integers(8, 2000), st.integers(8, 2000))
