@@ -77,6 +77,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--label-radius", type=float, default=0.05, help="points within this of a waypoint are its class (m)")
     s.add_argument("--backend", default="auto", choices=("auto", "fast", "torch"), help="FPS/ball-query back-end")
     s.add_argument("--include-failed", action="store_true", help="also train on failed demos")
+    s.add_argument("--symmetric-grasp", action="store_true",
+                   help="rotation loss modulo a 180° turn about the gripper axis (parallel-jaw symmetry)")
     return p
 
 
@@ -121,6 +123,7 @@ def main(argv: list[str] | None = None) -> int:
             tcfg = SkillTrainConfig(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr, seed=args.seed,
                                     device=args.device, num_workers=args.workers, eval_split=args.eval_split,
                                     backend=args.backend, include_failed=args.include_failed,
+                                    symmetric_grasp=args.symmetric_grasp,
                                     progress=not args.no_progress)
             res = train_skill(args.data, args.skill, args.out, mcfg, dcfg, tcfg, resume=args.resume)
     except (ValueError, FileNotFoundError, RuntimeError) as e:

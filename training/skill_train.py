@@ -3,7 +3,8 @@
 Training items are random ``num_points`` subsets with a jittered keypoint mask; evaluation
 runs on the full stored cloud with the exact keypoint, decodes by confidence-weighted voting
 and quaternion eigen-averaging, and reports per waypoint the position error (cm) and rotation
-error (deg), plus per-point class accuracy. ``model.pt`` keeps the epoch with the lowest
+error (deg), plus per-point class accuracy. ``rot_err_sym_deg_mean`` also counts the grasp
+turned 180° about the gripper axis as correct (a parallel-jaw grasp is the same either way). ``model.pt`` keeps the epoch with the lowest
 ``pos_err_cm_mean + rot_err_deg_mean / 10`` (1 cm weighs like 10°).
 """
 
@@ -29,11 +30,12 @@ from training.distributed import (barrier, cleanup, init_distributed, make_sampl
 from training.metrics_log import MetricsLog
 from training.pointnet2_model import PointNet2Config, PointNet2Seg, compute_sampling
 from training.skill_data import SkillDataConfig, SkillTorchDataset
-from training.waypoint_decoding import LossWeights, decode_waypoints, waypoint_loss
+from training.waypoint_decoding import LossWeights, decode_waypoints, flip_about_local_z, waypoint_loss
 
 log = logging.getLogger(__name__)
 
-PLOT_KEYS = ("loss", "loss_cls", "loss_pos", "loss_rot", "pos_err_cm_mean", "rot_err_deg_mean", "class_acc")
+PLOT_KEYS = ("loss", "loss_cls", "loss_pos", "loss_rot", "pos_err_cm_mean", "rot_err_deg_mean", "rot_err_sym_deg_mean",
+             "class_acc")
 
 
 @dataclass(frozen=True)
@@ -52,6 +54,7 @@ class SkillTrainConfig:
     w_cls: float = 1.0
     w_pos: float = 1.0
     w_rot: float = 1.0
+    symmetric_grasp: bool = False  # rotation loss modulo a 180° turn about the gripper axis
     progress: bool = True
 
 
@@ -74,7 +77,8 @@ def evaluate_skill(model: PointNet2Seg, dataset: SkillTorchDataset, device: torc
     """Full-cloud evaluation, one demo at a time (clouds may differ in size)."""
     model.eval()
     k = model.cfg.num_waypoints
-    pos_err, rot_err, correct, total = [[] for _ in range(k)], [[] for _ in range(k)], 0, 0
+    pos_err, rot_err, sym_err = [[] for _ in range(k)], [[] for _ in range(k)], [[] for _ in range(k)]
+    correct, total = 0, 0
     for i in range(len(dataset)):
         b = dataset[i]
         xyz, feats = b["xyz"][None].to(device), b["feats"][None].to(device)
@@ -87,13 +91,17 @@ def evaluate_skill(model: PointNet2Seg, dataset: SkillTorchDataset, device: torc
         for j in range(k):
             true_p = b["wp_pos"][j].double().numpy()
             pos_err[j].append(100.0 * scale * float(np.linalg.norm(dec.positions[j] - true_p)))
-            rot_err[j].append(float(np.degrees(quat_angle(dec.quats_xyzw[j], b["wp_quat"][j].double().numpy()))))
+            true_q = b["wp_quat"][j].double()
+            rot_err[j].append(float(np.degrees(quat_angle(dec.quats_xyzw[j], true_q.numpy()))))
+            sym_err[j].append(min(rot_err[j][-1], float(np.degrees(
+                quat_angle(dec.quats_xyzw[j], flip_about_local_z(true_q).numpy())))))
     if total == 0:
         raise ValueError("no demos to evaluate")
-    allp, allr = np.concatenate(pos_err), np.concatenate(rot_err)
+    allp, allr, alls = np.concatenate(pos_err), np.concatenate(rot_err), np.concatenate(sym_err)
     out = {"n": len(dataset), "class_acc": correct / total,
            "pos_err_cm_mean": float(allp.mean()), "pos_err_cm_median": float(np.median(allp)),
-           "rot_err_deg_mean": float(allr.mean()), "rot_err_deg_median": float(np.median(allr))}
+           "rot_err_deg_mean": float(allr.mean()), "rot_err_deg_median": float(np.median(allr)),
+           "rot_err_sym_deg_mean": float(alls.mean())}
     for j in range(k):
         out[f"wp{j}_pos_err_cm"] = float(np.mean(pos_err[j]))
         out[f"wp{j}_rot_err_deg"] = float(np.mean(rot_err[j]))
@@ -170,7 +178,7 @@ def train_skill(dataset_dir: str | Path, skill: str, run_dir: str | Path,
             logits, off, rot = net(xyz, b["feats"].to(ctx.device), sampling)
             loss, parts = waypoint_loss(logits, off, rot, xyz, b["labels"].to(ctx.device), b["wp_pos"].to(ctx.device),
                                         b["wp_quat"].to(ctx.device), model_cfg.rotation, weights,
-                                        model_cfg.offset_scale)
+                                        model_cfg.offset_scale, cfg.symmetric_grasp)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()

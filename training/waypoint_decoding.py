@@ -60,7 +60,18 @@ def rot6d_loss(pred: torch.Tensor, target_quat: torch.Tensor) -> torch.Tensor:
     return ((rot6d_to_matrix(pred) - quat_to_matrix_t(target_quat)) ** 2).mean(dim=(-1, -2))
 
 
-def rotation_loss(pred: torch.Tensor, target_quat: torch.Tensor, rotation: str) -> torch.Tensor:
+def flip_about_local_z(q: torch.Tensor) -> torch.Tensor:
+    """(..., 4) xyzw ``q ⊗ Rz(π)``: the same parallel-jaw grasp with the fingers swapped."""
+    x, y, z, w = q.unbind(-1)
+    return torch.stack([y, -x, w, -z], dim=-1)
+
+
+def rotation_loss(pred: torch.Tensor, target_quat: torch.Tensor, rotation: str, symmetric: bool = False) -> torch.Tensor:
+    """Per-element rotation loss; ``symmetric`` takes the better of the target and its
+    180° turn about the gripper's approach (local z) axis."""
+    if symmetric:
+        return torch.minimum(rotation_loss(pred, target_quat, rotation),
+                             rotation_loss(pred, flip_about_local_z(target_quat), rotation))
     if rotation == "quat":
         return quat_sign_invariant_loss(pred, target_quat)
     if rotation == "6d":
@@ -116,7 +127,7 @@ class LossWeights:
 
 def waypoint_loss(logits: torch.Tensor, offsets: torch.Tensor, rots: torch.Tensor, xyz: torch.Tensor,
                   labels: torch.Tensor, wp_pos: torch.Tensor, wp_quat: torch.Tensor, rotation: str,
-                  weights: LossWeights = LossWeights(), offset_scale: float = 1.0
+                  weights: LossWeights = LossWeights(), offset_scale: float = 1.0, symmetric_grasp: bool = False
                   ) -> tuple[torch.Tensor, dict[str, float]]:
     """logits (B,N,K+1), offsets (B,N,K,3) in units of ``offset_scale``, rots (B,N,K,R),
     xyz (B,N,3), labels (B,N), wp_pos (B,K,3) in the network's normalised frame,
@@ -135,7 +146,7 @@ def waypoint_loss(logits: torch.Tensor, offsets: torch.Tensor, rots: torch.Tenso
         target_off = (wp_pos[:, None, k, :] - xyz)[m] / offset_scale  # (M, 3)
         l_pos = l_pos + (offsets[:, :, k, :][m] - target_off).abs().sum(-1).mean()
         tq = wp_quat[:, None, k, :].expand(-1, labels.shape[1], -1)[m]
-        l_rot = l_rot + rotation_loss(rots[:, :, k, :][m], tq, rotation).mean()
+        l_rot = l_rot + rotation_loss(rots[:, :, k, :][m], tq, rotation, symmetric_grasp).mean()
     l_pos, l_rot = l_pos / k_total, l_rot / k_total
     total = weights.cls * l_cls + weights.pos * l_pos + weights.rot * l_rot
     parts = {"loss": total, "loss_cls": l_cls, "loss_pos": l_pos, "loss_rot": l_rot}

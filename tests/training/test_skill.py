@@ -11,7 +11,8 @@ from kite_data.dataset_io import load_skill
 from kite_data.geometry import project_world, quat_angle
 from kite_data.keypoints import keypoint_mask, keypoint_region_points
 from training.skill_data import SkillDataConfig, SkillTorchDataset, make_point_inputs
-from training.waypoint_decoding import (average_quaternions, decode_waypoints, matrix_to_rot6d, point_labels,
+from training.waypoint_decoding import (average_quaternions, decode_waypoints, flip_about_local_z, matrix_to_rot6d,
+                                        point_labels,
                                         quat_to_matrix_t, rotation_loss, waypoint_loss)
 
 
@@ -129,3 +130,14 @@ def test_quaternion_average_is_sign_invariant_and_weighted():
 def test_point_inputs_validate_lengths():
     with pytest.raises(ValueError, match="differ in length"):
         make_point_inputs(np.zeros((5, 3)), np.zeros((4, 3), np.uint8), np.zeros(5, bool), 1.0)
+
+
+def test_symmetric_grasp_loss_accepts_the_flipped_grasp():
+    q = torch.tensor(_random_quats(8, 5), dtype=torch.float32)
+    flipped = flip_about_local_z(q)
+    angles = [np.degrees(quat_angle(a.numpy(), b.numpy())) for a, b in zip(q, flipped)]
+    assert np.allclose(angles, 180.0, atol=1e-3)  # a half turn about the approach axis
+    assert float(rotation_loss(flipped, q, "quat", symmetric=True).abs().max()) < 1e-6
+    assert float(rotation_loss(flipped, q, "quat").min()) > 0.9
+    # the flip is a rotation about the local z axis: the approach direction (3rd column) is kept
+    assert torch.allclose(quat_to_matrix_t(q)[..., 2], quat_to_matrix_t(flipped)[..., 2], atol=1e-6)
