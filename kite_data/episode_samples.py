@@ -176,6 +176,7 @@ def episode_samples(ep: EpisodeReader, where: str, labels: Sequence[StoredLabel]
         res.n_in_frame += kp.in_frame
         res.n_visible += kp.visible
         u, v, in_frame, visible, source, labeler = kp.u, kp.v, kp.in_frame, kp.visible, schema.SOURCE_PROJECTED, ""
+        step_instruction, grounding_skill = instruction, first.skill
         fix = corrected.get(step)
         if fix is not None and not _inside(fix.u, fix.v, intr.width, intr.height):
             res.label_skips.append(LabelSkip(fix.label_id, where, f"corrected keypoint ({fix.u}, {fix.v}) "
@@ -183,6 +184,9 @@ def episode_samples(ep: EpisodeReader, where: str, labels: Sequence[StoredLabel]
             fix = None
         if fix is not None:
             u, v, in_frame, visible, source, labeler = fix.u, fix.v, True, True, schema.SOURCE_CORRECTED, fix.labeler
+            # A labeler may also reword the instruction (or relabel the skill) of a projected keypoint.
+            step_instruction = fix.instruction or instruction
+            grounding_skill = fix.skill or first.skill
             res.n_corrected += 1
         elif not kp.in_frame:
             res.n_not_in_frame += 1
@@ -191,8 +195,8 @@ def episode_samples(ep: EpisodeReader, where: str, labels: Sequence[StoredLabel]
         sid = f"{meta.episode_id}:step{step}"
         res.grounding.append(GroundingSample(
             sample_id=sid, episode_id=meta.episode_id, split=res.split, rgb=g.rgb, depth_m=g.depth_m,
-            camera=gcam, intrinsics=intr, T_world_camera=calib.T_world_camera, instruction=instruction,
-            skill=first.skill, task=meta.task, u=u, v=v, in_frame=in_frame, visible=visible, source=source,
+            camera=gcam, intrinsics=intr, T_world_camera=calib.T_world_camera, instruction=step_instruction,
+            skill=grounding_skill, task=meta.task, u=u, v=v, in_frame=in_frame, visible=visible, source=source,
             labeler=labeler, step=step, frame_time_ns=g.stamp_ns))
         if first.skill not in schema.SKILLS:
             res.step_issues.append(f"step {step}: skill {first.skill!r} not in {schema.SKILLS}; no skill row")
@@ -211,7 +215,7 @@ def episode_samples(ep: EpisodeReader, where: str, labels: Sequence[StoredLabel]
                                                  radius_px=params.mask_radius_px).sum()))
         res.skills[first.skill].append(SkillSample(
             sample_id=sid, episode_id=meta.episode_id, split=res.split, skill=first.skill, task=meta.task,
-            step=step, instruction=instruction, points_xyz=cloud.xyz, points_rgb=cloud.rgb, rgb=g.rgb,
+            step=step, instruction=step_instruction, points_xyz=cloud.xyz, points_rgb=cloud.rgb, rgb=g.rgb,
             depth_m=g.depth_m, calibration=calib, u=u, v=v,
             waypoint_positions=np.stack([m.pose.position for m in ms]),
             waypoint_quats=np.stack([m.pose.quat_xyzw for m in ms]),

@@ -242,8 +242,7 @@ def _check_dataset(workspace, tmp_path, corrected_items, human_item) -> None:
         assert [r["source"] for r in rows] == ["corrected"], rows  # the projected row is gone
         assert (rows[0]["u"], rows[0]["v"]) == pytest.approx((lb.u, lb.v))
         assert rows[0]["labeler"] == "e2e"
-        # NOTE: the builder (kite_data.episode_samples) keeps the episode's instruction on a
-        # corrected row; the labeler's edited instruction (lb.instruction) is not used there yet.
+        assert rows[0]["instruction"] == lb.instruction  # the labeler's edited wording is kept
     (h,) = human
     rows = [r for r in g if r["source"] == "human"]
     assert len(rows) == 1 and rows[0]["episode_id"] == h.episode_id and rows[0]["step"] == h.step

@@ -248,7 +248,7 @@ def test_labels_add_human_rows_and_corrections_replace_projections(episodes, tmp
     e1 = _insert_item(con, kind="episode", episode_file=f"{GOOD[1]}.mcap", episode_id=GOOD[1], step=0,
                       frame_time_ns=T0, camera="front")
     _insert_label(con, e1, 30.0, 40.0, "corrected", t=1)
-    _insert_label(con, e1, 33.0, 44.0, "corrected", t=2)  # newer correction wins
+    _insert_label(con, e1, 33.0, 44.0, "corrected", instruction="lift the red cube", t=2)  # newer wins
     _insert_label(con, e1, 90.5, 70.25, "human", instruction="grab the block from the right", t=3)
     e3 = _insert_item(con, kind="episode", episode_file=f"{GOOD[2]}.mcap", episode_id=GOOD[2], step=0,
                       frame_time_ns=T0 + 60 * 10**9, camera="front")  # no frame a minute later
@@ -285,11 +285,12 @@ def test_labels_add_human_rows_and_corrections_replace_projections(episodes, tmp
     assert sorted(r.source for r in ep1) == ["corrected", "human"]  # the projected row was replaced
     corr = next(r for r in ep1 if r.source == "corrected")
     assert (corr.u, corr.v, corr.labeler, corr.visible) == (33.0, 44.0, "ann", True)
+    assert corr.instruction == "lift the red cube"  # a reworded instruction replaces the episode's
     hum = next(r for r in ep1 if r.source == "human")
     assert (hum.u, hum.v, hum.instruction) == (90.5, 70.25, "grab the block from the right")
     assert hum.split == corr.split == episode_split(GOOD[1]) and hum.depth_m is not None
     skill = next(s for s in dio.load_skill(tmp_path / "ds", "pick") if s.episode_id == GOOD[1])
-    assert (skill.u, skill.v) == (33.0, 44.0)
+    assert (skill.u, skill.v, skill.instruction) == (33.0, 44.0, "lift the red cube")
     image_row = next(r for r in rows if r.episode_id == "")
     assert image_row.split == image_split("mug.png") and np.array_equal(image_row.rgb, img)
     assert image_row.depth_m is None and image_row.T_world_camera is None
