@@ -40,6 +40,13 @@ def main(argv: list[str] | None = None) -> int:
 
     from annotator.app import AnnotatorApp
 
+    def _terminate(signum, frame):  # SIGTERM (service manager, CI) stops cleanly like Ctrl+C
+        raise KeyboardInterrupt
+
+    # Installed before the server starts and the ready line is printed, so a SIGTERM sent as
+    # soon as a supervisor sees that line is always handled.
+    signal.signal(signal.SIGTERM, _terminate)
+
     try:
         app = AnnotatorApp(args.episodes_dir, args.labels, args.images, host=args.host, port=args.port,
                            labeler=args.labeler, mask_radius_px=args.mask_radius_px, n_points=args.points,
@@ -50,10 +57,6 @@ def main(argv: list[str] | None = None) -> int:
     c = app.session.counts()
     print(f"kite-annotate: {c.total} items ({c.left} left, {len(app.unreadable)} unreadable files) "
           f"at {app.url}", flush=True)
-    def _terminate(signum, frame):  # SIGTERM (service manager, CI) stops cleanly like Ctrl+C
-        raise KeyboardInterrupt
-
-    signal.signal(signal.SIGTERM, _terminate)
     try:
         deadline = None if args.serve_seconds is None else time.monotonic() + args.serve_seconds
         while deadline is None or time.monotonic() < deadline:
