@@ -3,15 +3,15 @@
 Examples::
 
     kite-train grounding --data datasets/tabletop --out runs/grounding
-    kite-train grounding --data datasets/kite_import --out runs/g_rgb --depth off --epochs 20
+    kite-train grounding --data datasets/kite_import --out runs/g_rgb --depth off --resolution 128x128
     kite-train grounding --data ds --out runs/g_clip --image-encoder clip --text-encoder clip \\
         --clip-dir ~/models/clip-vit-base-patch32
     kite-train skill --skill pick --data datasets/tabletop --out runs/pick --points 4096
     kite-train skill --skill open --data ds --out runs/open --resume
     torchrun --nproc-per-node 2 -m training.cli skill --skill pick --data ds --out runs/pick_ddp
 
-Defaults suit a 2-core CPU and ~50 demos per skill: grounding at 120x160 for 15 epochs,
-skills on 4096-point subsets for 40 epochs. Outputs (``--out``): config.json, model.pt (best
+Defaults suit a 2-core CPU and ~50 demos per skill: grounding at 160x120 for 20 epochs,
+skills on 4096-point subsets for 60 epochs. Outputs (``--out``): config.json, model.pt (best
 on val), checkpoint.pt (for --resume), metrics.jsonl, curves.png, final_metrics.json and, for
 grounding, val_grid.png. Prints the final val metrics as JSON.
 """
@@ -53,7 +53,7 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument("-v", "--verbose", action="store_true")
 
     g = sub.add_parser("grounding", help="train the (image, instruction) -> keypoint heatmap network")
-    common(g, epochs=15, batch=8, lr=5e-4)
+    common(g, epochs=20, batch=8, lr=5e-4)
     g.add_argument("--resolution", type=_size, default=(120, 160), help="training WIDTHxHEIGHT (default 160x120)")
     g.add_argument("--width", type=int, default=32, help="network width (channels of the first stage)")
     g.add_argument("--sigma", type=float, default=4.0, help="Gaussian target sigma in pixels (training resolution)")
@@ -65,7 +65,7 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--no-augment", action="store_true")
 
     s = sub.add_parser("skill", help="train one skill's PointNet++ waypoint policy")
-    common(s, epochs=40, batch=8, lr=1e-3)
+    common(s, epochs=60, batch=8, lr=1e-3)
     s.add_argument("--skill", required=True, help="skill label, e.g. pick | place | open | close")
     s.add_argument("--points", type=int, default=4096, help="training subset size per cloud (0 = full cloud)")
     s.add_argument("--width", type=float, default=0.5, help="MLP width multiplier (1.0 = the paper-size net)")

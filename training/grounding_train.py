@@ -40,7 +40,7 @@ PLOT_KEYS = ("loss", "px_err_median", "px_err_mean", "pck@5", "pck@10", "pck@20"
 
 @dataclass(frozen=True)
 class GroundingTrainConfig:
-    epochs: int = 15
+    epochs: int = 20
     batch_size: int = 8
     lr: float = 5e-4
     weight_decay: float = 0.0

@@ -40,7 +40,7 @@ PLOT_KEYS = ("loss", "loss_cls", "loss_pos", "loss_rot", "pos_err_cm_mean", "rot
 
 @dataclass(frozen=True)
 class SkillTrainConfig:
-    epochs: int = 40
+    epochs: int = 60
     batch_size: int = 8
     lr: float = 1e-3
     weight_decay: float = 0.0
