@@ -20,7 +20,7 @@ import argparse
 import logging
 import signal
 import sys
-import time
+import threading
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -40,12 +40,12 @@ def main(argv: list[str] | None = None) -> int:
 
     from annotator.app import AnnotatorApp
 
-    def _terminate(signum, frame):  # SIGTERM (service manager, CI) stops cleanly like Ctrl+C
-        raise KeyboardInterrupt
-
-    # Installed before the server starts and the ready line is printed, so a SIGTERM sent as
-    # soon as a supervisor sees that line is always handled.
-    signal.signal(signal.SIGTERM, _terminate)
+    # SIGTERM (service manager, CI) and Ctrl+C only set a flag: raising from the handler could
+    # land inside app.stop() and kill the process mid-shutdown. Installed before the server
+    # starts, so a signal sent as soon as a supervisor sees the ready line is handled.
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda signum, frame: stop.set())
+    signal.signal(signal.SIGINT, lambda signum, frame: stop.set())
 
     try:
         app = AnnotatorApp(args.episodes_dir, args.labels, args.images, host=args.host, port=args.port,
@@ -58,11 +58,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"kite-annotate: {c.total} items ({c.left} left, {len(app.unreadable)} unreadable files) "
           f"at {app.url}", flush=True)
     try:
-        deadline = None if args.serve_seconds is None else time.monotonic() + args.serve_seconds
-        while deadline is None or time.monotonic() < deadline:
-            time.sleep(0.2)
-    except KeyboardInterrupt:
-        pass
+        stop.wait(args.serve_seconds)
     finally:
         app.stop()
     return 0
