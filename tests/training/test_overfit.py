@@ -54,6 +54,7 @@ def test_grounding_overfits_real_sim_samples(sim_dataset, minilm_encoder):
     after, _ = evaluate_grounding(net, ds, torch.device("cpu"))
     true = np.array([[s.u, s.v] for s in samples])
     baseline = float(np.linalg.norm(true - true.mean(0), axis=1).mean())
+    print(f"grounding overfit: {before['px_err_mean']:.1f} -> {after['px_err_mean']:.2f} px (mean-keypoint {baseline:.1f})")
     assert after["px_err_mean"] < 3.0, (before, after)
     assert after["px_err_mean"] < 0.3 * baseline, (after, baseline)
     assert after["pck@5"] == 1.0
@@ -85,6 +86,8 @@ def test_waypoint_policy_overfits_real_sim_demos(sim_dataset):
     qs = np.stack([d.waypoint_quats[0] for d in demos])
     mean_q = average_quaternions(qs)
     rot_base = float(np.mean([np.degrees(quat_angle(mean_q, q)) for q in qs]))
+    print(f"waypoint overfit: {m['pos_err_cm_mean']:.2f} cm (centroid {centroid_cm:.2f}), "
+          f"{m['rot_err_deg_mean']:.1f} deg (mean rotation {rot_base:.1f}), class acc {m['class_acc']:.3f}")
     assert m["pos_err_cm_mean"] < 2.5 and m["pos_err_cm_mean"] < 0.7 * centroid_cm, (m, centroid_cm)
     assert m["rot_err_deg_mean"] < 25.0 and m["rot_err_deg_mean"] < 0.5 * rot_base, (m, rot_base)
     assert m["class_acc"] > 0.95
