@@ -1,5 +1,6 @@
 """End-to-end sim demo: record seeded scripted demos for every tabletop task, then build the
-Parquet dataset from them. ``make demo`` runs it.
+Parquet dataset from them, then train the grounding network and each skill's policy briefly
+and print their val metrics. ``make demo`` runs it.
 
 Usage::
 
@@ -27,7 +28,7 @@ from typing import Callable
 from kite_data.build_cli import format_build_report
 from kite_data.dataset_builder import build_dataset
 from kite_data.mcap_writer import WriterOptions
-from kite_data.schema import TASKS
+from kite_data.schema import SKILLS, TASKS
 from robot.record_cli import parse_resolution
 from robot.sim.episode import record_batch
 from robot.sim.scene import SceneConfig
@@ -39,12 +40,17 @@ class DemoRun:
     that stage's return object (e.g. "record" -> BatchSummary, "build" -> BuildReport)."""
 
     out: Path
-    episodes_per_task: int = 4
+    episodes_per_task: int = 5
+    # Splits hash the episode id; from seed 8, five seeds per task give every skill a held-out
+    # (val/test) demo, so the train stage has something to report on.
+    seed: int = 8
     resolution: tuple[int, int] = (320, 240)
     tier: int = 1
     workers: int = 2
     n_points: int = 8192
     stream_rate_hz: float = 1.0
+    train_epochs: int = 5
+    train_points: int = 2048
     tasks: tuple[str, ...] = TASKS
     results: dict[str, object] = field(default_factory=dict)
 
@@ -59,7 +65,7 @@ class DemoRun:
 
 def stage_record(run: DemoRun) -> list[str]:
     configs = [SceneConfig(seed=s, task=t, tier=run.tier, resolution=run.resolution)
-               for t in run.tasks for s in range(run.episodes_per_task)]
+               for t in run.tasks for s in range(run.seed, run.seed + run.episodes_per_task)]
     summary = record_batch(configs, run.episodes_dir, writer_options=WriterOptions(),
                            stream_rate_hz=run.stream_rate_hz, workers=run.workers)
     run.results["record"] = summary
@@ -73,23 +79,68 @@ def stage_build(run: DemoRun) -> list[str]:
     return format_build_report(report).splitlines()
 
 
+def _fmt(metrics: dict, keys: tuple[str, ...]) -> str:
+    return ", ".join(f"{k} {metrics[k]:.3g}" for k in keys if isinstance(metrics.get(k), (int, float)))
+
+
+def stage_train(run: DemoRun) -> list[str]:
+    """Brief training of the grounding network and of every skill that has demos, with the
+    val metrics of each (the demo's few episodes make these a smoke check, not a result)."""
+    import torch
+
+    from training.grounding_model import GroundingModelConfig
+    from training.grounding_train import GroundingTrainConfig, train_grounding
+    from training.skill_data import SkillDataConfig
+    from training.skill_train import SkillTrainConfig, train_skill
+
+    torch.set_flush_denormal(True)
+    lines: list[str] = []
+    train_dir = run.out / "train"
+    try:
+        g = train_grounding(run.dataset_dir, train_dir / "grounding", GroundingModelConfig(),
+                            GroundingTrainConfig(epochs=run.train_epochs))
+        lines.append(f"grounding: {g.epochs_run} epochs in {g.train_seconds:.0f} s; {g.eval_split}: "
+                     + _fmt(g.metrics, ("px_err_median", "px_err_mean", "pck@5", "pck@10", "pck@20")))
+        run.results["train_grounding"] = g
+    except ValueError as e:  # e.g. no rows in any split: say so, keep the other models
+        lines.append(f"grounding: not trained ({e})")
+    build = run.results.get("build")
+    skills = [k for k in SKILLS if build is None or sum(build.skill_counts.get(k, {}).values())]
+    for skill in skills:
+        try:
+            r = train_skill(run.dataset_dir, skill, train_dir / skill, None,
+                            SkillDataConfig(num_points=run.train_points),
+                            SkillTrainConfig(epochs=run.train_epochs))
+        except ValueError as e:
+            lines.append(f"{skill}: not trained ({e})")
+            continue
+        lines.append(f"{skill}: {r.epochs_run} epochs in {r.train_seconds:.0f} s; {r.eval_split}: "
+                     + _fmt(r.metrics, ("pos_err_cm_mean", "rot_err_deg_mean", "class_acc")))
+        run.results[f"train_{skill}"] = r
+    lines.append(f"runs: {train_dir} (config.json, model.pt, metrics.jsonl, curves.png)")
+    return lines
+
+
 Stage = Callable[[DemoRun], list[str]]
 STAGES: list[tuple[str, Stage]] = [
     ("record", stage_record),
     ("build", stage_build),
+    ("train", stage_train),
 ]
-"""(name, stage) in execution order; later stages (train, eval) append here."""
+"""(name, stage) in execution order; an evaluation stage appends here."""
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m robot.demo", description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, default=Path("runs/demo"), help="run directory")
-    ap.add_argument("--episodes-per-task", type=int, default=4, help="seeds 0..N-1 per task")
+    ap.add_argument("--episodes-per-task", type=int, default=5, help="seeds SEED..SEED+N-1 per task")
+    ap.add_argument("--seed", type=int, default=8, help="first seed (default 8: every skill gets a held-out demo)")
     ap.add_argument("--resolution", type=parse_resolution, default=(320, 240), help="WxH (320x240)")
     ap.add_argument("--tier", type=int, default=1, choices=(1, 2, 3))
     ap.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
     ap.add_argument("--points", type=int, default=8192, help="points per fused cloud")
+    ap.add_argument("--train-epochs", type=int, default=5, help="epochs for each model in the train stage")
     ap.add_argument("--tasks", default=",".join(TASKS), help=f"comma-separated subset of {TASKS}")
     ap.add_argument("--stages", default=",".join(n for n, _ in STAGES),
                     help=f"comma-separated subset of {[n for n, _ in STAGES]}")
@@ -114,7 +165,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     run = DemoRun(out=args.out, episodes_per_task=args.episodes_per_task,
                   resolution=args.resolution, tier=args.tier, workers=max(1, args.workers),
-                  n_points=args.points, tasks=tasks)
+                  n_points=args.points, tasks=tasks, train_epochs=args.train_epochs, seed=args.seed)
     report: list[str] = []
     for name, stage in STAGES:
         if name not in wanted:

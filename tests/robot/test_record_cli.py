@@ -3,6 +3,7 @@ kite-record console script end to end in a subprocess."""
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -138,20 +139,24 @@ def test_same_seed_records_the_same_episode(recorded, tmp_path):
 
 @pytest.mark.slow
 def test_demo_records_and_builds(tmp_path):
-    """``python -m robot.demo`` (what ``make demo`` runs), cut down to two tasks."""
+    """``python -m robot.demo`` (what ``make demo`` runs), cut down to two tasks and seeds 4, 5
+    (pick-s5 lands in val, both open seeds in train: one skill trains, one is reported)."""
     out = tmp_path / "run"
     proc = subprocess.run([sys.executable, "-m", "robot.demo", "--out", str(out), "--tasks",
-                           "pick,open", "--episodes-per-task", "1", "--resolution", "160x120",
-                           "--workers", "1", "--points", "512"], capture_output=True, text=True,
-                          timeout=600, env=dict(os.environ, OMP_NUM_THREADS="1"), cwd=tmp_path)
+                           "pick,open", "--episodes-per-task", "2", "--seed", "4", "--resolution", "160x120",
+                           "--workers", "1", "--points", "512", "--train-epochs", "1"], capture_output=True,
+                          text=True, timeout=600, env=dict(os.environ, OMP_NUM_THREADS="1"), cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr[-2000:]
-    assert sorted(p.name for p in (out / "episodes").iterdir()) == ["open-t1-s000000.mcap",
-                                                                    "pick-t1-s000000.mcap"]
+    assert sorted(p.name for p in (out / "episodes").iterdir()) == [
+        "open-t1-s000004.mcap", "open-t1-s000005.mcap", "pick-t1-s000004.mcap", "pick-t1-s000005.mcap"]
     assert (out / "dataset" / "manifest.json").is_file()
     assert list((out / "dataset" / "skills" / "pick").glob("*.parquet"))
-    for line in ("== record", "== build", "episodes: 2 built of 2 found", "keypoints projected: 2",
-                 str(out / "dataset")):
+    for line in ("== record", "== build", "episodes: 4 built of 4 found", "keypoints projected: 4",
+                 str(out / "dataset"), "== train", "grounding: 1 epochs", "pick: 1 epochs", "open: not trained"):
         assert line in proc.stdout, proc.stdout
+    for run in ("grounding", "pick"):
+        assert json.loads((out / "train" / run / "config.json").read_text())
+        assert (out / "train" / run / "model.pt").is_file()
     bad = subprocess.run([sys.executable, "-m", "robot.demo", "--out", str(out), "--tasks", "juggle"],
                          capture_output=True, text=True, timeout=120, cwd=tmp_path)
     assert bad.returncode == 2 and "juggle" in bad.stderr
