@@ -123,6 +123,29 @@ def load_checkpoint(path: str | Path, expected_kind: str | None = None) -> Check
                       best_score=None if best is None or best != best else float(best))
 
 
+def resume_training(run_dir: str | Path, kind: str, model: torch.nn.Module, optimizer: torch.optim.Optimizer,
+                    manifest_hash: str, *, truncate_log=None) -> tuple[int, float]:
+    """Restore ``run_dir/checkpoint.pt`` into ``model`` and ``optimizer`` (and torch's RNG) for
+    ``--resume``; returns (first epoch to run, best validation score so far). Starts from scratch
+    with a warning when there is no checkpoint yet. ``truncate_log(epoch)``, when given, drops
+    metric lines written after the checkpoint's epoch (main rank only)."""
+    path = Path(run_dir) / RESUME_FILE
+    if not path.exists():
+        log.warning("--resume: no %s yet, starting from scratch", path)
+        return 0, float("inf")
+    ck = load_checkpoint(path, kind)
+    if ck.manifest_hash != manifest_hash:
+        log.warning("resuming on a different dataset (manifest %s != %s)", ck.manifest_hash[:12], manifest_hash[:12])
+    model.load_state_dict(ck.state_dict)
+    optimizer.load_state_dict(ck.optimizer)
+    if ck.torch_rng is not None:
+        torch.set_rng_state(ck.torch_rng)
+    if truncate_log is not None:
+        truncate_log(ck.epoch)
+    log.info("resumed from %s at epoch %d", path, ck.epoch + 1)
+    return ck.epoch + 1, (ck.best_score if ck.best_score is not None else float("inf"))
+
+
 def load_grounding_model(run_dir: str | Path, device: str = "cpu", *, clip_dir: str | Path | None = None,
                          checkpoint: str = MODEL_FILE, text_encoder=None):
     """A :class:`training.predictors.GroundingPredictor` from a ``kite-train grounding`` run.

@@ -168,20 +168,9 @@ def train_grounding(dataset_dir: str | Path, run_dir: str | Path, model_cfg: Gro
     start, best = 0, float("inf")
     metrics_log = MetricsLog(run_dir, plot_keys=PLOT_KEYS)
     resume_path = run_dir / ckpt.RESUME_FILE
-    if resume and resume_path.exists():
-        ck = ckpt.load_checkpoint(resume_path, "grounding")
-        if ck.manifest_hash != mhash:
-            log.warning("resuming on a different dataset (manifest %s != %s)", ck.manifest_hash[:12], mhash[:12])
-        model.load_state_dict(ck.state_dict)
-        opt.load_state_dict(ck.optimizer)
-        if ck.torch_rng is not None:
-            torch.set_rng_state(ck.torch_rng)
-        start, best = ck.epoch + 1, (ck.best_score if ck.best_score is not None else float("inf"))
-        if ctx.is_main:
-            metrics_log.truncate_after(ck.epoch)
-        log.info("resumed from %s at epoch %d", resume_path, start)
-    elif resume:
-        log.warning("--resume: no %s yet, starting from scratch", resume_path)
+    if resume:
+        start, best = ckpt.resume_training(run_dir, "grounding", model, opt, mhash,
+                                           truncate_log=metrics_log.truncate_after if ctx.is_main else None)
     if ctx.is_main:
         ckpt.write_run_config(run_dir, run_config)
     net = wrap_model(model, ctx)
