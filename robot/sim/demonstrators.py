@@ -84,6 +84,20 @@ def yaw_of(pose: Pose) -> float:
     return float(math.atan2(R[1, 0], R[0, 0]))
 
 
+CANONICAL_CLOSING = math.pi / 2  # fingers closing along world y: the home pose's wrist yaw
+
+
+def canonical_closing(closing: float, yaw_symmetry: int) -> float:
+    """Among the closing headings equivalent for this part (the gripper's 180° symmetry, plus the
+    part's own: 0 = any yaw, 4 = a cube), the one nearest CANONICAL_CLOSING. Without this a
+    round object's waypoint yaw would follow its (invisible) spawn yaw and no policy could learn
+    it; with it, equal-looking scenes get equal waypoints."""
+    if yaw_symmetry == 0:
+        return CANONICAL_CLOSING
+    period = math.pi if yaw_symmetry <= 2 else min(math.pi, 2 * math.pi / yaw_symmetry)
+    return CANONICAL_CLOSING + (closing - CANONICAL_CLOSING + period / 2) % period - period / 2
+
+
 def mirrored_part(name: str) -> str | None:
     """"left handle" -> "right handle" (and back); None for names without left/right."""
     for a, b in (("left", "right"), ("right", "left")):
@@ -131,7 +145,8 @@ class ScriptedDemonstrator:
             pos = cell.part_world_position(t.object, part.name)
             # grasp_yaw is the closing-axis heading in the object frame; top_down_grasp_pose's
             # yaw = 0 closes along world y, so its yaw is the closing heading + pi/2.
-            closing = yaw_of(cell.object_pose(t.object)) + float(part.grasp_yaw)
+            closing = canonical_closing(yaw_of(cell.object_pose(t.object)) + float(part.grasp_yaw),
+                                        part.yaw_symmetry)
             wp, target = top_down_grasp_pose(pos + self.offset, closing + math.pi / 2), t.object
             if t.part is not None:
                 target = f"{t.object}:{t.part}"

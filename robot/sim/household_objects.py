@@ -34,9 +34,10 @@ def _pick(rng: np.random.Generator, words: tuple[str, ...]) -> str:
 
 
 def _simple(name: str, color: str, prims: list[Prim], mass: float, grasp, yaw: float, width: float,
-            aliases: tuple[str, ...] = (), rgba_=None, rng=None) -> ObjectSpec:
+            aliases: tuple[str, ...] = (), rgba_=None, rng=None, yaw_symmetry: int = 2) -> ObjectSpec:
     link = Link("body", tuple(prims), mass, rgba_ or rgba(color, rng))
-    return assemble(name, name, "household", color, [link], [body_part(grasp, yaw, width)], aliases=aliases)
+    return assemble(name, name, "household", color, [link], [body_part(grasp, yaw, width, yaw_symmetry=yaw_symmetry)],
+                    aliases=aliases)
 
 
 def _citrus(name: str, color: str, r_range, elong_range, mass: float):
@@ -60,7 +61,7 @@ def _round_fruit(name: str, colors: tuple[str, ...], r_range, mass: float, stem:
         if stem:  # the palm must clear the stem too
             prims.append(cyl_up(0.003, 0.012, 0.0, 0.0, 2 * r - 0.003, rgba("brown")))
             top += 0.009
-        return _simple(name, color, prims, mass, (0.0, 0.0, grasp_z(top)), HALF_PI, 2 * r, rng=rng)
+        return _simple(name, color, prims, mass, (0.0, 0.0, grasp_z(top)), HALF_PI, 2 * r, rng=rng, yaw_symmetry=0)
     return build
 
 
@@ -169,7 +170,7 @@ def ketchup_bottle(rng: np.random.Generator) -> ObjectSpec:
     r, h = rng.uniform(0.024, 0.03), rng.uniform(0.13, 0.16)
     prims = [cyl_up(r, h, 0, 0, 0, rgba("red", rng)), cyl_up(0.6 * r, 0.02, 0, 0, h, rgba("white"))]
     return _simple("ketchup bottle", "red", prims, 0.3, (0.0, 0.0, grasp_z(h + 0.02)), 0.0, 2 * r,
-                   aliases=("ketchup", "sauce bottle"))
+                   aliases=("ketchup", "sauce bottle"), yaw_symmetry=0)
 
 
 def coffee_pod(rng: np.random.Generator) -> ObjectSpec:
@@ -177,7 +178,7 @@ def coffee_pod(rng: np.random.Generator) -> ObjectSpec:
     r, h = rng.uniform(0.021, 0.024), rng.uniform(0.04, 0.045)
     prims = [cyl_up(r, h, 0, 0, 0, rgba(color, rng)), cyl_up(r + 0.002, 0.003, 0, 0, h, rgba("silver"))]
     return _simple("coffee pod", color, prims, 0.015, (0.0, 0.0, grasp_z(h + 0.003)), 0.0, 2 * (r + 0.002),
-                   aliases=("pod", "k-cup"))
+                   aliases=("pod", "k-cup"), yaw_symmetry=0)
 
 
 def mug(rng: np.random.Generator) -> ObjectSpec:
@@ -205,7 +206,7 @@ def block(rng: np.random.Generator) -> ObjectSpec:
     color = _pick(rng, ("red", "blue", "green", "yellow", "orange", "purple"))
     s = rng.uniform(0.035, 0.055)
     return _simple("block", color, [box((s, s, s), (0, 0, s / 2))], 0.08, (0.0, 0.0, grasp_z(s)), 0.0, s,
-                   aliases=("cube", "wooden block"), rng=rng)
+                   aliases=("cube", "wooden block"), rng=rng, yaw_symmetry=4)
 
 
 def sponge(rng: np.random.Generator) -> ObjectSpec:
@@ -219,7 +220,7 @@ def soda_can(rng: np.random.Generator) -> ObjectSpec:
     color = _pick(rng, ("red", "blue", "silver", "green"))
     r, h = rng.uniform(0.03, 0.033), rng.uniform(0.11, 0.123)
     return _simple("soda can", color, [cyl_up(r, h, 0, 0, 0)], 0.2, (0.0, 0.0, grasp_z(h)), 0.0, 2 * r,
-                   aliases=("can",), rng=rng)
+                   aliases=("can",), rng=rng, yaw_symmetry=0)
 
 
 HOUSEHOLD: dict[str, Callable[[np.random.Generator], ObjectSpec]] = {

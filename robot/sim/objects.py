@@ -57,6 +57,11 @@ class PartSpec:
     grasp_yaw: float  # finger-closing axis direction about base z (the part is narrow along it)
     width: float  # part extent along the closing axis at the grasp point (<= 0.07)
     aliases: tuple[str, ...] = ()  # other instruction-facing names ("hammerhead", "tummy")
+    # Order of the part's rotational symmetry about base z at the grasp: 0 = any yaw (sphere,
+    # upright cylinder), 4 = a cube, 2 = none beyond the gripper's own 180° symmetry. The
+    # demonstrator picks a canonical yaw among equivalent grasps, so a waypoint's orientation
+    # is a function of what the camera can see.
+    yaw_symmetry: int = 2
 
 
 @dataclass(frozen=True)
@@ -200,8 +205,9 @@ def assemble(name: str, instance: str, category: str, color: str, links: list[Li
                       links=tuple(ln.name for ln in links), interior=interior, aliases=aliases)
 
 
-def body_part(grasp_point, grasp_yaw: float, width: float, link: str = "body") -> PartSpec:
-    return PartSpec("body", link, tuple(float(v) for v in grasp_point), float(grasp_yaw), float(width))
+def body_part(grasp_point, grasp_yaw: float, width: float, link: str = "body", yaw_symmetry: int = 2) -> PartSpec:
+    return PartSpec("body", link, tuple(float(v) for v in grasp_point), float(grasp_yaw), float(width),
+                    yaw_symmetry=yaw_symmetry)
 
 
 def link_index_map(client, body_id: int) -> dict[str, int]:

@@ -4,6 +4,7 @@ waypoint makes its predicate fail, left/right parts are view-relative, predicate
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 import pytest
@@ -95,3 +96,27 @@ def test_predicates_pass_and_fail():
     assert pr.inside_bowl([0.01, 0.0, 0.65], [0.0, 0.0], 0.06, 0.625, 0.67).success
     assert not pr.inside_bowl([0.09, 0.0, 0.65], [0.0, 0.0], 0.06, 0.625, 0.67).success
     assert not pr.inside_bowl([0.0, 0.0, 0.80], [0.0, 0.0], 0.06, 0.625, 0.67).success
+
+
+@pytest.mark.parametrize("symmetry, period", [(2, math.pi), (4, math.pi / 2)])
+def test_canonical_closing_picks_an_equivalent_heading_nearest_the_canonical_one(symmetry, period):
+    from robot.sim.demonstrators import CANONICAL_CLOSING, canonical_closing
+
+    rng = np.random.default_rng(0)
+    for closing in rng.uniform(-10, 10, 200):
+        c = canonical_closing(closing, symmetry)
+        k = (c - closing) / period
+        assert abs(k - round(k)) < 1e-9  # same grasp up to the symmetry
+        assert abs(c - CANONICAL_CLOSING) <= period / 2 + 1e-9
+        assert canonical_closing(c, symmetry) == pytest.approx(c)
+    assert canonical_closing(1.234, 0) == CANONICAL_CLOSING  # round parts: yaw is free
+
+
+def test_round_household_objects_declare_free_yaw():
+    from robot.sim.objects import make_household
+
+    rng = np.random.default_rng(1)
+    assert make_household("orange", rng).parts[0].yaw_symmetry == 0
+    assert make_household("soda can", rng).parts[0].yaw_symmetry == 0
+    assert make_household("block", rng).parts[0].yaw_symmetry == 4
+    assert make_household("screwdriver", rng).parts[0].yaw_symmetry == 2
