@@ -86,14 +86,11 @@ def _fmt(metrics: dict, keys: tuple[str, ...]) -> str:
 def stage_train(run: DemoRun) -> list[str]:
     """Brief training of the grounding network and of every skill that has demos, with the
     val metrics of each (the demo's few episodes make these a smoke check, not a result)."""
-    import torch
-
     from training.grounding_model import GroundingModelConfig
     from training.grounding_train import GroundingTrainConfig, train_grounding
     from training.skill_data import SkillDataConfig
     from training.skill_train import SkillTrainConfig, train_skill
 
-    torch.set_flush_denormal(True)
     lines: list[str] = []
     train_dir = run.out / "train"
     try:

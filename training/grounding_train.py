@@ -141,7 +141,18 @@ def train_grounding(dataset_dir: str | Path, run_dir: str | Path, model_cfg: Gro
                     depth_mode: str = "auto") -> GroundingRunResult:
     """Train on ``train`` rows, select and report on val; ``depth_mode`` ``auto`` switches the
     depth stream off when the training rows have no depth (recorded in config.json)."""
-    torch.set_flush_denormal(True)  # BCE on Gaussians makes denormal grads: ~6x slower steps otherwise
+    # BCE on Gaussians makes denormal gradients (~6x slower steps on CPU), so flush them while
+    # training, and only then: the flag is process-wide and breaks code that needs IEEE
+    # subnormals (hypothesis refuses to run under it).
+    torch.set_flush_denormal(True)
+    try:
+        return _train_grounding(dataset_dir, run_dir, model_cfg, cfg, resume=resume, depth_mode=depth_mode)
+    finally:
+        torch.set_flush_denormal(False)
+
+
+def _train_grounding(dataset_dir, run_dir, model_cfg: GroundingModelConfig, cfg: GroundingTrainConfig, *,
+                     resume: bool, depth_mode: str) -> GroundingRunResult:
     ctx = init_distributed(cfg.device)
     run_dir = Path(run_dir)
     torch.manual_seed(cfg.seed)

@@ -13,7 +13,6 @@ import torch
 from tests.training.synthetic_scenes import write_synthetic_dataset
 
 torch.set_num_threads(1)
-torch.set_flush_denormal(True)
 
 
 @pytest.fixture(scope="session")
