@@ -115,6 +115,8 @@ def stage_train(run: DemoRun) -> list[str]:
                      + _fmt(r.metrics, ("pos_err_cm_mean", "rot_err_deg_mean", "class_acc")))
         run.results[f"train_{skill}"] = r
     lines.append(f"runs: {train_dir} (config.json, model.pt, metrics.jsonl, curves.png)")
+    lines.append(f"({run.train_epochs} epochs on {run.episodes_per_task} demos per task is a smoke check of the "
+                 "pipeline; the README reports a 50-demos-per-skill run)")
     return lines
 
 
