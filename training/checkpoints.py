@@ -146,6 +146,30 @@ def resume_training(run_dir: str | Path, kind: str, model: torch.nn.Module, opti
     return ck.epoch + 1, (ck.best_score if ck.best_score is not None else float("inf"))
 
 
+def save_epoch(run_dir: str | Path, kind: str, *, config: dict, state_dict: dict, epoch: int, manifest_hash: str,
+               metrics: dict, score: float, best: float, optimizer: torch.optim.Optimizer) -> float:
+    """End-of-epoch checkpoints: ``model.pt`` when ``score`` (lower is better) beats ``best``,
+    and always ``checkpoint.pt`` for --resume. Returns the new best score."""
+    run_dir = Path(run_dir)
+    if score < best:
+        best = score
+        save_checkpoint(run_dir / MODEL_FILE, kind=kind, config=config, state_dict=state_dict, epoch=epoch,
+                        manifest_hash=manifest_hash, metrics=metrics)
+    save_checkpoint(run_dir / RESUME_FILE, kind=kind, config=config, state_dict=state_dict, epoch=epoch,
+                    manifest_hash=manifest_hash, metrics=metrics, optimizer=optimizer.state_dict(), best_score=best)
+    return best
+
+
+def restore_best(run_dir: str | Path, kind: str, model: torch.nn.Module) -> Checkpoint:
+    """Load ``model.pt`` (the best-on-validation weights) into ``model`` for the final report."""
+    path = Path(run_dir) / MODEL_FILE
+    if not path.exists():
+        raise RuntimeError(f"{run_dir}: no {MODEL_FILE}: no epoch ran (epochs already reached on --resume?)")
+    ck = load_checkpoint(path, kind)
+    model.load_state_dict(ck.state_dict)
+    return ck
+
+
 def load_grounding_model(run_dir: str | Path, device: str = "cpu", *, clip_dir: str | Path | None = None,
                          checkpoint: str = MODEL_FILE, text_encoder=None):
     """A :class:`training.predictors.GroundingPredictor` from a ``kite-train grounding`` run.

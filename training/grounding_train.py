@@ -178,7 +178,6 @@ def _train_grounding(dataset_dir, run_dir, model_cfg: GroundingModelConfig, cfg:
     opt = torch.optim.Adam(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
     start, best = 0, float("inf")
     metrics_log = MetricsLog(run_dir, plot_keys=PLOT_KEYS)
-    resume_path = run_dir / ckpt.RESUME_FILE
     if resume:
         start, best = ckpt.resume_training(run_dir, "grounding", model, opt, mhash,
                                            truncate_log=metrics_log.truncate_after if ctx.is_main else None)
@@ -211,22 +210,15 @@ def _train_grounding(dataset_dir, run_dir, model_cfg: GroundingModelConfig, cfg:
             metrics_log.log({"epoch": epoch, "split": eval_split, **metrics})
             log.info("epoch %d: train loss %.4f, %s px error median %.2f mean %.2f", epoch, total / max(count, 1),
                      eval_split, metrics["px_err_median"], metrics["px_err_mean"])
-            state = unwrap(net).state_dict()
-            if metrics["px_err_mean"] < best:
-                best = metrics["px_err_mean"]
-                ckpt.save_checkpoint(run_dir / ckpt.MODEL_FILE, kind="grounding", config=run_config, state_dict=state,
-                                     epoch=epoch, manifest_hash=mhash, metrics=metrics)
-            ckpt.save_checkpoint(resume_path, kind="grounding", config=run_config, state_dict=state, epoch=epoch,
-                                 manifest_hash=mhash, metrics=metrics, optimizer=opt.state_dict(), best_score=best)
+            best = ckpt.save_epoch(run_dir, "grounding", config=run_config, state_dict=unwrap(net).state_dict(),
+                                   epoch=epoch, manifest_hash=mhash, metrics=metrics,
+                                   score=metrics["px_err_mean"], best=best, optimizer=opt)
             metrics_log.maybe_plot()
         barrier(ctx)
     seconds = time.perf_counter() - t0
     final = {}
     if ctx.is_main:
-        if not (run_dir / ckpt.MODEL_FILE).exists():
-            raise RuntimeError(f"{run_dir}: no model.pt (0 epochs to run: epochs={cfg.epochs}, resumed at {start})")
-        best_ck = ckpt.load_checkpoint(run_dir / ckpt.MODEL_FILE, "grounding")
-        model.load_state_dict(best_ck.state_dict)
+        best_ck = ckpt.restore_best(run_dir, "grounding", model)
         final, preds = evaluate_grounding(model, eval_ds, ctx.device)
         final.update({"best_epoch": best_ck.epoch, "train_seconds": seconds})
         metrics_log.log({"epoch": cfg.epochs - 1, "split": f"final_{eval_split}",

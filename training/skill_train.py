@@ -146,7 +146,6 @@ def train_skill(dataset_dir: str | Path, skill: str, run_dir: str | Path,
     weights = LossWeights(cfg.w_cls, cfg.w_pos, cfg.w_rot)
     start, best = 0, float("inf")
     metrics_log = MetricsLog(run_dir, plot_keys=PLOT_KEYS)
-    resume_path = run_dir / ckpt.RESUME_FILE
     if resume:
         start, best = ckpt.resume_training(run_dir, "skill", model, opt, mhash,
                                            truncate_log=metrics_log.truncate_after if ctx.is_main else None)
@@ -183,22 +182,15 @@ def train_skill(dataset_dir: str | Path, skill: str, run_dir: str | Path,
             metrics_log.log({"epoch": epoch, "split": eval_split, **metrics})
             log.info("epoch %d: %s pos err %.2f cm, rot err %.1f deg, class acc %.3f", epoch, eval_split,
                      metrics["pos_err_cm_mean"], metrics["rot_err_deg_mean"], metrics["class_acc"])
-            state = unwrap(net).state_dict()
-            if selection_score(metrics) < best:
-                best = selection_score(metrics)
-                ckpt.save_checkpoint(run_dir / ckpt.MODEL_FILE, kind="skill", config=run_config, state_dict=state,
-                                     epoch=epoch, manifest_hash=mhash, metrics=metrics)
-            ckpt.save_checkpoint(resume_path, kind="skill", config=run_config, state_dict=state, epoch=epoch,
-                                 manifest_hash=mhash, metrics=metrics, optimizer=opt.state_dict(), best_score=best)
+            best = ckpt.save_epoch(run_dir, "skill", config=run_config, state_dict=unwrap(net).state_dict(),
+                                   epoch=epoch, manifest_hash=mhash, metrics=metrics,
+                                   score=selection_score(metrics), best=best, optimizer=opt)
             metrics_log.maybe_plot()
         barrier(ctx)
     seconds = time.perf_counter() - t0
     final = {}
     if ctx.is_main:
-        if not (run_dir / ckpt.MODEL_FILE).exists():
-            raise RuntimeError(f"{run_dir}: no model.pt (epochs={cfg.epochs}, resumed at {start})")
-        best_ck = ckpt.load_checkpoint(run_dir / ckpt.MODEL_FILE, "skill")
-        model.load_state_dict(best_ck.state_dict)
+        best_ck = ckpt.restore_best(run_dir, "skill", model)
         final = evaluate_skill(model, eval_ds, ctx.device, cfg.vote_top_m, cfg.backend)
         final.update({"best_epoch": best_ck.epoch, "train_seconds": seconds})
         metrics_log.log({"epoch": cfg.epochs - 1, "split": f"final_{eval_split}",
