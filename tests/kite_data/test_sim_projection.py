@@ -73,3 +73,20 @@ def _step0_target(path) -> str:
     """The step-0 waypoint target recorded in the episode (privileged sim info)."""
     with EpisodeReader(path) as ep:
         return next(m.target for m in ep.waypoints() if m.step == 0)
+
+
+def test_sim_dataset_reads_back_with_pyarrow_and_duckdb(sim_dataset):
+    """The same sim-built rows through the two engines users query with, matching the typed reader."""
+    import duckdb
+    import pyarrow.parquet as pq
+
+    _, _, out = sim_dataset
+    typed = {(r.episode_id, r.step): (r.u, r.v, r.skill) for r in dio.iter_grounding(out)}
+    table = pq.read_table(out / "grounding", columns=["episode_id", "step", "u", "v", "skill", "image"])
+    assert {(r["episode_id"], r["step"]): (r["u"], r["v"], r["skill"]) for r in table.to_pylist()} == typed
+    rows = duckdb.sql(f"SELECT episode_id, step, u, v, skill, image.bytes[1:4] = '\\x89PNG'::BLOB AS png "
+                      f"FROM read_parquet('{out}/grounding/*.parquet')").fetchall()
+    assert {(e, s): (u, v, k) for e, s, u, v, k, _ in rows} == typed and all(r[-1] for r in rows)
+    pts = duckdb.sql(f"SELECT count(*), min(num_points), bool_and(len(points_xyz) = 3 * num_points) "
+                     f"FROM read_parquet('{out}/skills/pick/*.parquet')").fetchall()[0]
+    assert pts == (2, 2048, True)
