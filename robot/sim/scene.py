@@ -34,6 +34,7 @@ from robot.sim import cabinet as cabinet_mod
 from robot.sim import objects as objects_mod
 from robot.sim.camera import SimCamera
 from robot.sim.panda import SimPanda
+from robot.sim.scene_layout import ClothSpec, Footprint, cloth_urdf, sample_layout
 from robot.sim.world import SimConfig, SimWorld
 
 log = logging.getLogger(__name__)
@@ -118,63 +119,6 @@ class TaskTarget:
     part: str | None = None
     drawer: str | None = None
     place: str | None = None
-
-
-def _cloth_urdf(rng: np.random.Generator) -> tuple[str, np.ndarray, tuple[float, float, float, float]]:
-    """A flat box standing in for strewn clothes (tier-2 clutter)."""
-    he = np.array([rng.uniform(0.05, 0.09), rng.uniform(0.04, 0.07), 0.004])
-    rgba = (*rng.uniform(0.2, 0.9, 3).round(3).tolist(), 1.0)
-    box = f'<box size="{2 * he[0]:.4f} {2 * he[1]:.4f} {2 * he[2]:.4f}"/>'
-    urdf = (f'<?xml version="1.0"?><robot name="cloth"><link name="base">'
-            f'<inertial><mass value="0.05"/><inertia ixx="1e-4" ixy="0" ixz="0" iyy="1e-4" '
-            f'iyz="0" izz="1e-4"/></inertial>'
-            f'<visual><geometry>{box}</geometry><material name="c"><color rgba="'
-            f'{rgba[0]} {rgba[1]} {rgba[2]} 1"/></material></visual>'
-            f'<collision><geometry>{box}</geometry></collision></link></robot>')
-    return urdf, he, rgba
-
-
-@dataclass(frozen=True)
-class _ClothSpec:
-    """Minimal ObjectSpec look-alike for cloth clutter (no parts, not graspable by name)."""
-
-    name: str
-    urdf: str
-    half_extents: np.ndarray
-    color: str = "cloth"
-    category: str = "clutter"
-    instance: str = "cloth"
-    parts: tuple = ()
-    mass: float = 0.05
-    is_container: bool = False
-    unseen: bool = False
-
-
-@dataclass(frozen=True)
-class _Footprint:
-    """An object's table footprint: centre (2,), yaw, half extents (2,) in its own frame."""
-
-    center: np.ndarray
-    yaw: float
-    half: np.ndarray
-
-    def axes(self) -> np.ndarray:
-        c, s = math.cos(self.yaw), math.sin(self.yaw)
-        return np.array([[c, s], [-s, c]])
-
-    def corners(self) -> np.ndarray:
-        ax = self.axes()
-        return np.array([self.center + sx * self.half[0] * ax[0] + sy * self.half[1] * ax[1]
-                         for sx in (-1, 1) for sy in (-1, 1)])
-
-    def overlaps(self, other: "_Footprint") -> bool:
-        """Separating-axis test of two oriented rectangles."""
-        a, b = self.corners(), other.corners()
-        for axis in np.concatenate([self.axes(), other.axes()]):
-            pa, pb = a @ axis, b @ axis
-            if pa.max() < pb.min() or pb.max() < pa.min():
-                return False
-        return True
 
 
 @functools.lru_cache(maxsize=None)
@@ -295,45 +239,25 @@ class Workcell:
             out.insert(0, (objects_mod.make_household(str(containers[0]), rng), "container"))
         if cfg.tier > 1:  # cloths before the distractors, so clutter scenes always have some
             for _ in range(int(rng.integers(1, 4))):
-                urdf, he, _ = _cloth_urdf(rng)
-                out.append((_ClothSpec("cloth", urdf, he), "clutter"))
+                urdf, he, _ = cloth_urdf(rng)
+                out.append((ClothSpec("cloth", urdf, he), "clutter"))
         out.extend((s, "distractor") for s in specs)
         return out
 
     def _layout(self, rng: np.random.Generator, specs) -> list[tuple[object, str, np.ndarray, float]] | None:
-        """Rejection-sample (spec, role, xy, yaw) on oriented-rectangle footprints (half extents
-        + 7 mm); None when a required object (the target, or the bowl of a bowl task) finds no room."""
-        (x0, x1), (y0, y1) = OBJECT_REGION
-        placed: list[_Footprint] = []
+        """(spec, role, xy, yaw) per placed object, or None when a required object (the target,
+        or the bowl of a bowl task) finds no room; see :func:`scene_layout.sample_layout`."""
+        blocked = []
         if self.config.task in ("open", "close"):
             # Keep the corridor the hand sweeps in front of the drawers clear (the hand spans
             # +-106 mm vertically, so at the bottom handle it reaches down to the table).
             h = np.array([self.handle_world_position(d) for d in self.cabinet.drawers]).mean(axis=0)
             half = np.array([DRAWER_CORRIDOR_HALF_WIDTH_M, DRAWER_CORRIDOR_LENGTH_M / 2])
-            placed.append(_Footprint(np.array([h[0], h[1] - half[1]]), 0.0, half))
-        out = []
-        for spec, role in specs:
-            he = np.asarray(spec.half_extents, dtype=np.float64)[:2] + 0.007
-            radius = float(np.hypot(*he))
-            for _ in range(300):
-                xy = np.array([rng.uniform(x0, x1), rng.uniform(y0, y1)])
-                fp = _Footprint(xy, float(rng.uniform(-math.pi, math.pi)), he)
-                corners = fp.corners()
-                if not (np.all(corners[:, 0] >= x0) and np.all(corners[:, 0] <= x1)
-                        and np.all(corners[:, 1] >= y0) and np.all(corners[:, 1] <= y1)):
-                    continue
-                if not ROBOT_KEEPOUT_M + radius <= np.linalg.norm(xy) <= REACH_M:
-                    continue
-                if not any(fp.overlaps(o) for o in placed):
-                    break
-            else:
-                if role == "target" or (role == "container" and self.target.place == "bowl"):
-                    return None
-                log.debug("seed %d: no room for %s, skipped", self.config.seed, spec.name)
-                continue
-            placed.append(fp)
-            out.append((spec, role, xy, fp.yaw))
-        return out
+            blocked.append(Footprint(np.array([h[0], h[1] - half[1]]), 0.0, half))
+        return sample_layout(
+            rng, specs, region=OBJECT_REGION, keepout_m=ROBOT_KEEPOUT_M, reach_m=REACH_M, blocked=blocked,
+            required=lambda role: role == "target" or (role == "container" and self.target.place == "bowl"),
+            label=f"seed {self.config.seed}")
 
     def _place_objects(self, rng: np.random.Generator) -> None:
         specs = self._sample_specs(rng)
