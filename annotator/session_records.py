@@ -5,10 +5,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-STATUSES = ("todo", "labeled", "rejected", "skipped")
-SOURCE_PROJECTED = "projected"
-SOURCE_HUMAN = "human"
-SOURCE_CORRECTED = "corrected"
+from kite_data.schema import SOURCE_CORRECTED, SOURCE_HUMAN, SOURCE_PROJECTED  # noqa: F401 (re-exported)
+
+STATUSES = ("todo", "labeled", "rejected", "skipped")  # the label store's items.status values
 
 
 
